@@ -5,8 +5,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 CARGO_FLAGS := --release --locked
 AGENT := target/release/agent
-# Debian packages the envs need at run time (headless EGL rendering for MuJoCo).
-APT_PACKAGES := libegl1 libgl1 libgles2 libglvnd0
+# Debian packages needed at run time: headless EGL rendering for MuJoCo, a TTF font for the plots.
+APT_PACKAGES := libegl1 libgl1 libgles2 libglvnd0 fonts-dejavu-core
 
 .PHONY: demo test setup apt venv build lint test-rust test-python bench clean
 

@@ -75,6 +75,10 @@ class Recorder:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.meta = {"env": env_name, "boot": boot, "spec_sha256": spec_sha256}
+        if isinstance(action_space, spaces.Box):
+            # PROTOCOL.md §11: bounds beside the data, so recorded actions can be normalised offline.
+            self.meta["action_low"] = np.asarray(action_space.low, dtype=np.float64).ravel().tolist()
+            self.meta["action_high"] = np.asarray(action_space.high, dtype=np.float64).ravel().tolist()
         self.obs_leaves = leaves("obs", obs_space)
         self.action_leaves = leaves("action", action_space)
         self._current: _Episode | None = None
@@ -140,7 +144,8 @@ class Recorder:
         arrays["is_success"] = np.array(ep.is_success, dtype=bool)
         arrays["info_json"] = _utf8(json.dumps([_json(values.from_wire(i)) for i in ep.infos], allow_nan=False))
         meta = {**self.meta, "episode": ep.episode, "seed": ep.seed, "termination": ep.termination}
-        meta = {k: meta[k] for k in ("env", "boot", "episode", "seed", "termination", "spec_sha256")}
+        keys = ("env", "boot", "episode", "seed", "termination", "spec_sha256", "action_low", "action_high")
+        meta = {k: meta[k] for k in keys if k in meta}
         arrays["meta_json"] = _utf8(json.dumps(meta))
         path = self.dir / f"episode_{self.meta['boot']}_{ep.episode:015d}.npz"
         tmp = path.with_name(path.name + ".tmp")

@@ -1,17 +1,34 @@
 #!/usr/bin/env bash
-# `make demo`: serve the mock env over Zenoh (peer mode on loopback) and let the agent drive it
-# with random actions for a few episodes. Later issues make this the real training job.
+# `make demo`: the main job on the embedded default (Zenoh peer mode on loopback). On the Baxter
+# insertion twin: collect demonstrations through the env server, pretrain the embedding and Ψ
+# from their pixels, then train DDPG (V critic) with constrained latent trajectory optimisation
+# and with OU noise, two seeds each, two env servers in parallel; write the learning curves (PNG)
+# and the Table-I success table. Everything lands in runs/demo/; rerunning continues what is there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-PORT=${DEMO_PORT:-7447}
-KEY=rlenv/demo-mock
-.venv/bin/python -m envserver serve py_envs/Mock-v0 --key "$KEY" --listen "tcp/127.0.0.1:$PORT" \
-  --env-kwargs '{"image_shape": [64, 64]}' > /tmp/envserver-demo.out &
-SERVER=$!
-trap 'kill $SERVER 2>/dev/null || true; wait $SERVER 2>/dev/null || true' EXIT
-for _ in $(seq 1 300); do
-  grep -q "envserver: serving" /tmp/envserver-demo.out 2>/dev/null && break
-  kill -0 $SERVER 2>/dev/null || { echo "env server failed to start (is port $PORT free? set DEMO_PORT)"; exit 1; }
-  sleep 0.1
-done
-target/release/agent random --env "$KEY" --connect "tcp/127.0.0.1:$PORT" --episodes 5 --seed 0
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+AGENT=target/release/agent
+DEMOS=runs/demo/demos
+PRE=runs/demo/pretrained
+mkdir -p runs/demo
+
+if [ ! -f "$DEMOS/summary.json" ]; then
+  echo "== 1/3 demonstrations: the scripted demonstrator on the twin, recorded by the env server"
+  rm -rf "$DEMOS"
+  .venv/bin/python -m py_envs.baxter.collect --out "$DEMOS" --episodes 20 --seed 0
+else
+  echo "== 1/3 demonstrations: reusing $DEMOS"
+fi
+
+if [ ! -f "$PRE/meta.json" ]; then
+  echo "== 2/3 pretraining the embedding (Eqs. 1-2) and Ψ (Eq. 5) from the demonstrations' pixels"
+  $AGENT pretrain --demos "$DEMOS" --out "$PRE" --tcn-updates 400 --psi-updates 1500
+else
+  echo "== 2/3 pretrained networks: reusing $PRE"
+fi
+
+echo "== 3/3 training: constrained trajopt (H=3) vs OU, 2 seeds each, on two twin servers"
+$AGENT experiment configs/demo.toml --resume
+echo
+echo "evaluation returns per episode: runs/demo/experiment/<method>/seed<k>/metrics.csv (eval_return)"
+echo "learning curves: runs/demo/experiment/curves.png   success table: runs/demo/experiment/success.md"

@@ -255,6 +255,15 @@ impl Ddpg {
         self.critic_target.params.soft_update(&self.critic.params, self.cfg.tau)
     }
 
+    /// The optimisers by checkpoint prefix (actor, critic, reward head).
+    pub fn optimisers_mut(&mut self) -> [(&'static str, &mut Adam); 3] {
+        [
+            ("adam.actor.", &mut self.opt_actor),
+            ("adam.critic.", &mut self.opt_critic),
+            ("adam.reward.", &mut self.opt_reward),
+        ]
+    }
+
     /// Every network by checkpoint prefix.
     pub fn networks(&self) -> [(&'static str, &Params); 5] {
         [

@@ -70,6 +70,11 @@ impl Dynamics {
         &self.params
     }
 
+    /// Ψ's optimiser (its state goes into training checkpoints).
+    pub fn optimiser_mut(&mut self) -> &mut Adam {
+        &mut self.opt
+    }
+
     /// Ψ̄'s layers (for the fast planning path and exporting weights).
     pub fn mlp(&self) -> &Mlp {
         &self.mlp

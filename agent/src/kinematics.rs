@@ -309,6 +309,11 @@ impl JointBox {
         self.lower.len()
     }
 
+    /// The joints an observation holds (its `obs_key` entry), if it holds them.
+    pub fn read(&self, obs: &crate::env::Value) -> Option<Vec<f64>> {
+        obs.get(&self.obs_key).and_then(crate::env::Value::as_ndarray).map(|a| a.to_f64_vec())
+    }
+
     /// Whether the box has no joints.
     pub fn is_empty(&self) -> bool {
         self.lower.is_empty()

@@ -4,7 +4,8 @@
 //!
 //! One module per idea of the paper: [`embedding`] (E, D; Eqs. 1–2), [`dynamics`] (Ψ;
 //! Eqs. 3–5), [`ddpg`] (π, Q or V; Eqs. 6–10), [`explore`] (noise and trajectory optimisation;
-//! Eqs. 11–12), [`replay`]. [`env`] is the protocol client every other part acts through.
+//! Eqs. 11–12), [`replay`]; [`train`] is Algorithm 1 and [`experiment`] runs methods × seeds.
+//! [`env`] is the protocol client every other part acts through.
 #![warn(missing_docs)]
 
 pub mod bench;
@@ -13,9 +14,12 @@ pub mod ddpg;
 pub mod dynamics;
 pub mod embedding;
 pub mod env;
+pub mod experiment;
 pub mod explore;
 pub mod kinematics;
 pub mod nn;
 pub mod optim;
+pub mod pretrain;
 pub mod replay;
+pub mod report;
 pub mod train;

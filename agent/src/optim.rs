@@ -7,6 +7,7 @@
 //! bias correction, ε outside the square root).
 
 use std::cell::RefCell;
+use std::collections::HashMap;
 
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, InplaceOp2, Layout, Result, Tensor, Var};
@@ -59,6 +60,43 @@ impl Adam {
     /// Steps taken.
     pub fn steps(&self) -> i32 {
         self.t
+    }
+
+    /// The moments and the step count as named tensors (`{prefix}{i}.m`, `{prefix}{i}.v`,
+    /// `{prefix}t`), so a resumed run continues with the same effective step sizes.
+    pub fn export(&self, prefix: &str) -> Result<HashMap<String, Tensor>> {
+        let dev = candle_core::Device::Cpu;
+        let mut out = HashMap::new();
+        for (i, (_, mo)) in self.vars.iter().enumerate() {
+            out.insert(format!("{prefix}{i}.m"), Tensor::from_slice(&mo.m, mo.m.len(), &dev)?);
+            out.insert(format!("{prefix}{i}.v"), Tensor::from_slice(&mo.v, mo.v.len(), &dev)?);
+        }
+        out.insert(format!("{prefix}t"), Tensor::new(&[self.t as f32], &dev)?);
+        Ok(out)
+    }
+
+    /// Restores an [`Adam::export`]; every tensor must be there with the size of its parameter.
+    pub fn import(&mut self, tensors: &HashMap<String, Tensor>, prefix: &str) -> Result<()> {
+        let get = |name: String, n: usize| -> Result<Vec<f32>> {
+            let t =
+                tensors.get(&name).ok_or_else(|| candle_core::Error::Msg(format!("optimiser state {name} missing")))?;
+            let v = t.flatten_all()?.to_vec1::<f32>()?;
+            if v.len() != n {
+                candle_core::bail!("optimiser state {name} has {} values, its parameter {n}", v.len());
+            }
+            Ok(v)
+        };
+        let mut moments = Vec::with_capacity(self.vars.len());
+        for (i, (var, _)) in self.vars.iter().enumerate() {
+            let n = var.elem_count();
+            moments.push(Moments { m: get(format!("{prefix}{i}.m"), n)?, v: get(format!("{prefix}{i}.v"), n)? });
+        }
+        let t = get(format!("{prefix}t"), 1)?[0] as i32;
+        for ((_, mo), new) in self.vars.iter_mut().zip(moments) {
+            *mo = new;
+        }
+        self.t = t;
+        Ok(())
     }
 
     /// One step from the gradients in `grads` (parameters without a gradient stay put).

@@ -184,16 +184,18 @@ impl Replay {
     /// Writes the buffer, and the sampler's state, to a safetensors file.
     pub fn save(&self, path: &Path) -> Result<(), ReplayError> {
         let err = |message: String| ReplayError::File { path: path.display().to_string(), message };
-        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
-        let (z, a, r, zn) = (f32s(&self.z), f32s(&self.a), f32s(&self.r), f32s(&self.z_next));
-        let c = self.capacity;
+        // Only the held rows: until the ring wraps they are rows 0..len, afterwards all of them.
+        let c = self.len;
+        let f32s = |v: &[f32], width: usize| v[..c * width].iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let (z, a, r, zn) =
+            (f32s(&self.z, self.state), f32s(&self.a, self.action), f32s(&self.r, 1), f32s(&self.z_next, self.state));
         let views = [
             ("z", Dtype::F32, vec![c, self.state], &z[..]),
             ("a", Dtype::F32, vec![c, self.action], &a[..]),
             ("r", Dtype::F32, vec![c], &r[..]),
             ("z_next", Dtype::F32, vec![c, self.state], &zn[..]),
-            ("terminated", Dtype::U8, vec![c], &self.terminated[..]),
-            ("truncated", Dtype::U8, vec![c], &self.truncated[..]),
+            ("terminated", Dtype::U8, vec![c], &self.terminated[..c]),
+            ("truncated", Dtype::U8, vec![c], &self.truncated[..c]),
         ]
         .into_iter()
         .map(|(name, dtype, shape, data)| {
@@ -201,6 +203,7 @@ impl Replay {
         })
         .collect::<Result<Vec<_>, ReplayError>>()?;
         let meta = HashMap::from([
+            ("capacity".to_owned(), self.capacity.to_string()),
             ("len".to_owned(), self.len.to_string()),
             ("head".to_owned(), self.head.to_string()),
             ("pushed".to_owned(), self.pushed.to_string()),
@@ -230,17 +233,30 @@ impl Replay {
         if found != (state, action) {
             return Err(ReplayError::Mismatch { path: p.clone(), found, want: (state, action) });
         }
+        let (capacity, len) = (num("capacity")?, num("len")?);
+        if z.shape()[0] != len || len > capacity {
+            return Err(err(format!("holds {} rows for len {len} and capacity {capacity}", z.shape()[0])));
+        }
+        let grown = |mut v: Vec<f32>, width: usize| {
+            v.resize(capacity * width, 0.0);
+            v
+        };
+        let flags = |name: &str| -> Result<Vec<u8>, ReplayError> {
+            let mut v = get(name)?.data().to_vec();
+            v.resize(capacity, 0);
+            Ok(v)
+        };
         Ok(Self {
-            capacity: z.shape()[0],
+            capacity,
             state,
             action,
-            z: f32s("z")?,
-            a: f32s("a")?,
-            r: f32s("r")?,
-            z_next: f32s("z_next")?,
-            terminated: get("terminated")?.data().to_vec(),
-            truncated: get("truncated")?.data().to_vec(),
-            len: num("len")?,
+            z: grown(f32s("z")?, state),
+            a: grown(f32s("a")?, action),
+            r: grown(f32s("r")?, 1),
+            z_next: grown(f32s("z_next")?, state),
+            terminated: flags("terminated")?,
+            truncated: flags("truncated")?,
+            len,
             head: num("head")?,
             pushed: field("pushed")?.parse().map_err(|e| err(format!("pushed: {e}")))?,
             rng: serde_json::from_str(&field("rng")?).map_err(|e| err(format!("rng: {e}")))?,

@@ -383,7 +383,11 @@ fn start_pose(offsets: &[f64; 6], spread: f64) -> Option<[f64; 6]> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 500, failure_persistence: None, ..ProptestConfig::default() })]
+    // About 60 % of random start poses put the hand outside the box and are rejected; the default
+    // limit of 1024 rejects made the test fail now and then for that alone.
+    #![proptest_config(ProptestConfig {
+        cases: 500, max_global_rejects: 100_000, failure_persistence: None, ..ProptestConfig::default()
+    })]
 
     #[test]
     fn filtered_actions_are_feasible_nearest_and_unchanged_when_feasible(

@@ -79,6 +79,8 @@ def test_finished_and_abandoned_episodes_are_recorded(serve, raw, tmp_path):
         "seed": 5,
         "termination": "time_limit",
         "spec_sha256": spec_hash,
+        "action_low": [-1.0, -1.0],
+        "action_high": [1.0, 1.0],
     }
 
     cut = load(tmp_path / f"episode_{served.boot}_{second:015d}.npz")

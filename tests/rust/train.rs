@@ -41,3 +41,61 @@ fn agent_train_on_the_mock_writes_one_row_per_episode() {
         std::fs::remove_dir_all(out).unwrap();
     }
 }
+
+fn rows_of(path: &std::path::Path) -> Vec<agent::train::EpisodeMetrics> {
+    csv::Reader::from_path(path).unwrap().deserialize().map(Result::unwrap).collect()
+}
+
+fn train_cmd(server: &Server, out: &std::path::Path, extra: &[&str]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_agent"));
+    cmd.args(["train", "--env", &server.key, "--connect", &server.endpoint, "--explore", "ou", "--obs-key", "vec"])
+        .args(["--episodes", "8", "--iterations", "60", "--batch", "8", "--checkpoint-every", "2", "--seed", "3"])
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    cmd
+}
+
+fn replay_pushed(out: &std::path::Path) -> (usize, u64) {
+    let r = agent::replay::Replay::load(&out.join("checkpoint/replay.safetensors"), 3, 2).unwrap();
+    (r.len(), r.pushed())
+}
+
+#[test]
+fn a_run_killed_with_sigkill_resumes_at_its_checkpoint_and_ends_as_an_uninterrupted_one() {
+    let server = Server::start("py_envs/Mock-v0", &unique_key("resume"), &[]);
+    let tmp = std::env::temp_dir().join(format!("rlenv-resume-{}", agent::env::random_hex(6)));
+    let (whole, cut) = (tmp.join("whole"), tmp.join("cut"));
+    assert!(train_cmd(&server, &whole, &[]).status().unwrap().success());
+    let reference = rows_of(&whole.join("metrics.csv"));
+    assert_eq!(reference.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..8).collect::<Vec<_>>());
+
+    let mut child = train_cmd(&server, &cut, &[]).spawn().unwrap();
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(cut.join("metrics.csv")).map_or(0, |t| t.lines().count()) < 6 {
+        assert!(start.elapsed().as_secs() < 60, "the run made no progress");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let at_kill = rows_of(&cut.join("metrics.csv")).len();
+    assert!((5..8).contains(&at_kill), "killed after {at_kill} episodes");
+    let refused = train_cmd(&server, &cut, &[]).status().unwrap();
+    assert!(!refused.success(), "a second run into the same --out without --resume is refused");
+    let resumed = train_cmd(&server, &cut, &["--resume"]).output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let rows = rows_of(&cut.join("metrics.csv"));
+    assert_eq!(rows.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..8).collect::<Vec<_>>(), "no gap, no duplicate");
+    // Same seeds, same restored RNGs, optimisers and replay: the same run, row for row.
+    for (a, b) in reference.iter().zip(&rows) {
+        assert_eq!((a.env_steps, a.termination.as_str()), (b.env_steps, b.termination.as_str()));
+        assert!((a.explore_return - b.explore_return).abs() < 1e-9, "episode {}: {a:?} vs {b:?}", a.episode);
+        assert!((a.eval_return - b.eval_return).abs() < 1e-9, "episode {}", a.episode);
+        assert!((a.psi_loss - b.psi_loss).abs() < 1e-9, "episode {}", a.episode);
+    }
+    assert_eq!(replay_pushed(&cut), replay_pushed(&whole), "the buffer holds every transition once");
+    assert_eq!(replay_pushed(&cut).1, reference.last().unwrap().env_steps);
+    std::fs::remove_dir_all(tmp).unwrap();
+}

@@ -224,7 +224,7 @@ impl SafetyFilter {
 
     /// The joints of an observation (its `obs_key` entry), if it holds them.
     pub fn joints_of(&self, obs: &Value) -> Option<Vec<f64>> {
-        obs.get(self.obs_key()).and_then(Value::as_ndarray).map(|a| a.to_f64_vec())
+        self.joints.read(obs)
     }
 
     /// The counters so far.

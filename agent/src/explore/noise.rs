@@ -14,6 +14,10 @@ pub trait Noise {
     fn sample(&mut self) -> Vec<f32>;
     /// Starts a new episode.
     fn reset(&mut self);
+    /// The process's state (RNG included), for checkpoints.
+    fn state(&self) -> serde_json::Value;
+    /// Restores a [`Noise::state`].
+    fn restore(&mut self, state: &serde_json::Value) -> Result<(), String>;
     /// `clip(action + sample(), −1, 1)`.
     fn perturb(&mut self, action: &[f32]) -> Vec<f32> {
         self.sample().iter().zip(action).map(|(n, a)| (a + n).clamp(-1.0, 1.0)).collect()
@@ -60,6 +64,20 @@ impl Noise for OrnsteinUhlenbeck {
     fn reset(&mut self) {
         self.x.iter_mut().for_each(|x| *x = self.mu);
     }
+
+    fn state(&self) -> serde_json::Value {
+        serde_json::json!({ "x": self.x, "rng": self.rng })
+    }
+
+    fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        let x: Vec<f64> = serde_json::from_value(state["x"].clone()).map_err(|e| format!("OU state: {e}"))?;
+        if x.len() != self.x.len() {
+            return Err(format!("OU state has {} dimensions, this process {}", x.len(), self.x.len()));
+        }
+        self.rng = serde_json::from_value(state["rng"].clone()).map_err(|e| format!("OU rng: {e}"))?;
+        self.x = x;
+        Ok(())
+    }
 }
 
 /// Independent Gaussian noise N(0, σ²).
@@ -89,6 +107,15 @@ impl Noise for Gaussian {
     }
 
     fn reset(&mut self) {}
+
+    fn state(&self) -> serde_json::Value {
+        serde_json::json!({ "rng": self.rng })
+    }
+
+    fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        self.rng = serde_json::from_value(state["rng"].clone()).map_err(|e| format!("Gaussian rng: {e}"))?;
+        Ok(())
+    }
 }
 
 #[cfg(test)]

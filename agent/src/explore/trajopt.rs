@@ -55,6 +55,14 @@ pub trait Explorer {
     fn reset(&mut self);
     /// The action to try at this step.
     fn propose(&mut self, nets: Nets, ctx: &StepContext) -> Result<Proposal>;
+    /// What must survive a checkpoint between episodes (RNG states); `null` when nothing.
+    fn state(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+    /// Restores an [`Explorer::state`].
+    fn restore(&mut self, _state: &serde_json::Value) -> std::result::Result<(), String> {
+        Ok(())
+    }
 }
 
 fn policy(nets: Nets, z: &[f32]) -> Result<Vec<f32>> {
@@ -85,6 +93,12 @@ impl<N: Noise> Explorer for NoiseExplorer<N> {
     fn propose(&mut self, nets: Nets, ctx: &StepContext) -> Result<Proposal> {
         let pi = policy(nets, ctx.z)?;
         Ok(Proposal { action: self.noise.perturb(&pi), policy: pi, gain: None, planning: Duration::ZERO })
+    }
+    fn state(&self) -> serde_json::Value {
+        self.noise.state()
+    }
+    fn restore(&mut self, state: &serde_json::Value) -> std::result::Result<(), String> {
+        self.noise.restore(state)
     }
 }
 

@@ -4,17 +4,27 @@
 //! The state is either a vector observation used as it is (`--obs-key state`, or the whole
 //! observation when it is a float box), or the frozen embedding of an image observation, with
 //! `stack` latents stacked (`[z_{t−k+1} … z_t]`; at a reset the first latent fills the stack).
+//!
+//! Every episode's reset seed is a function of the run's seed and the episode index, so a run
+//! resumed from a checkpoint ([`Trainer::save_checkpoint`]) meets the same env episodes.
+
+mod encoder;
+mod resume;
 
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 
+pub use encoder::Encoder;
+use encoder::{probe_latent, Stacked};
+pub use resume::{latest_checkpoint, CHECKPOINT_DIR};
+
 use crate::ddpg::{Ddpg, DdpgConfig};
 use crate::dynamics::{Dynamics, DynamicsConfig};
-use crate::embedding::Tcn;
 use crate::env::{encode_f64, EnvError, Space, StepReply, Value, ZenohEnv};
 use crate::explore::filter::SafetyFilter;
 use crate::explore::{Explorer, Nets, Objective, StepContext};
+use crate::kinematics::JointBox;
 use crate::replay::{Replay, Transition};
 
 /// Why training stopped.
@@ -29,68 +39,9 @@ pub enum TrainError {
     /// The env does not fit the configuration.
     #[error("{0}")]
     Config(String),
-}
-
-/// How observations become states.
-pub enum Encoder {
-    /// A float vector, at `key` of a dict observation or the whole observation.
-    Vector {
-        /// The dict entry, or `None` for a box observation.
-        key: Option<String>,
-    },
-    /// The frozen embedding of an image.
-    Image {
-        /// The dict entry, or `None` for an image observation.
-        key: Option<String>,
-        /// E (and D), boxed: it is large beside the other variant.
-        tcn: Box<Tcn>,
-        /// Latents per state.
-        stack: usize,
-    },
-}
-
-impl Encoder {
-    fn entry<'a>(key: &Option<String>, obs: &'a Value) -> Result<&'a crate::env::NdArray, TrainError> {
-        let v = match key {
-            Some(k) => obs.get(k).ok_or_else(|| TrainError::Config(format!("the observation has no entry {k:?}")))?,
-            None => obs,
-        };
-        v.as_ndarray().ok_or_else(|| TrainError::Config("the observation entry is not an array".into()))
-    }
-
-    /// The newest latent (or the vector) of one observation.
-    pub fn latent(&self, obs: &Value) -> Result<Vec<f32>, TrainError> {
-        match self {
-            Self::Vector { key } => Ok(Self::entry(key, obs)?.to_f32_vec()),
-            Self::Image { key, tcn, .. } => Ok(tcn.embed(&[&Self::entry(key, obs)?.data])?.remove(0)),
-        }
-    }
-
-    /// Latents per state.
-    pub fn stack(&self) -> usize {
-        match self {
-            Self::Vector { .. } => 1,
-            Self::Image { stack, .. } => *stack,
-        }
-    }
-}
-
-/// The state of an episode in progress: the stack of latents.
-struct Stacked {
-    latents: Vec<Vec<f32>>,
-}
-
-impl Stacked {
-    fn start(first: Vec<f32>, k: usize) -> Self {
-        Self { latents: vec![first; k] }
-    }
-    fn push(&mut self, z: Vec<f32>) {
-        self.latents.remove(0);
-        self.latents.push(z);
-    }
-    fn state(&self) -> Vec<f32> {
-        self.latents.concat()
-    }
+    /// A checkpoint could not be written or read.
+    #[error("{0}")]
+    Checkpoint(String),
 }
 
 /// The settings of a training run.
@@ -104,18 +55,20 @@ pub struct TrainConfig {
     pub replay: usize,
     /// Evaluation episodes after each training episode.
     pub eval_episodes: usize,
+    /// Steps Ψ is unrolled for the multi-step latent error diagnostic.
+    pub psi_error_steps: usize,
     /// Seed of everything.
     pub seed: u64,
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        Self { iterations: 1000, batch: 64, replay: 1_000_000, eval_episodes: 1, seed: 0 }
+        Self { iterations: 1000, batch: 64, replay: 1_000_000, eval_episodes: 1, psi_error_steps: 5, seed: 0 }
     }
 }
 
-/// One episode's row of metrics.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+/// One episode's row of metrics (the CSV's columns, in order).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeMetrics {
     /// Episode index (0-based).
     pub episode: u64,
@@ -125,11 +78,11 @@ pub struct EpisodeMetrics {
     pub explore_return: f64,
     /// Mean return of the deterministic evaluation episodes.
     pub eval_return: f64,
-    /// Whether the last evaluation episode succeeded (`info.is_success`).
-    pub eval_success: bool,
-    /// Whether the exploration episode succeeded.
+    /// Whether the exploration episode succeeded (`info.is_success`).
     pub explore_success: bool,
-    /// How the exploration episode ended.
+    /// Whether the last evaluation episode succeeded.
+    pub eval_success: bool,
+    /// How the exploration episode ended (`info.termination`).
     pub termination: String,
     /// Exploration episodes that ended at the workspace boundary, so far.
     pub workspace_exits: u64,
@@ -139,14 +92,30 @@ pub struct EpisodeMetrics {
     pub mean_plan_deviation: f64,
     /// Mean Eq. 5 loss of Ψ over the episode's training iterations.
     pub psi_loss: f64,
-    /// Seconds in env round trips.
+    /// Ψ's multi-step latent error on this episode before training on it: the mean
+    /// ‖Ψ^k(z_t, a_t…) − z_{t+k}‖ of the newest latent, k = `psi_error_steps` (or the episode's length).
+    pub psi_error: f64,
+    /// Seconds in env round trips (exploration).
     pub time_env: f64,
-    /// Seconds encoding observations.
+    /// Seconds encoding observations (exploration).
     pub time_embed: f64,
-    /// Seconds proposing actions (planning).
+    /// Seconds proposing and filtering actions.
     pub time_plan: f64,
     /// Seconds training.
     pub time_learn: f64,
+    /// Seconds in evaluation episodes.
+    pub time_eval: f64,
+    /// Seconds since the run began (summed over resumed sessions).
+    pub wall_time: f64,
+}
+
+/// Counters that continue across checkpoints.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Progress {
+    episode: u64,
+    env_steps: u64,
+    workspace_exits: u64,
+    wall_time: f64,
 }
 
 /// The learner: networks, replay, explorer and filter, driving one env.
@@ -168,11 +137,13 @@ pub struct Trainer {
     /// Which planning objective (the reward head is trained only for f_r+Q).
     pub objective: Objective,
     cfg: TrainConfig,
+    /// Where the joints are, for the planner's and the filter's constraints.
+    joint_box: Option<JointBox>,
     center: Vec<f64>,
     half: Vec<f64>,
-    workspace_exits: u64,
-    env_steps: u64,
-    episode: u64,
+    progress: Progress,
+    session_start: Instant,
+    wall_at_start: f64,
 }
 
 impl Trainer {
@@ -199,6 +170,7 @@ impl Trainer {
         let ddpg = Ddpg::new(ddpg_cfg(state, m), cfg.seed, &Device::Cpu)?;
         let psi = Dynamics::new(DynamicsConfig::paper(latent, encoder.stack(), m), cfg.seed + 10, &Device::Cpu)?;
         let replay = Replay::new(cfg.replay, state, m, cfg.seed + 20);
+        let joint_box = JointBox::from_spec(env.spec()).map_err(|e| TrainError::Config(e.to_string()))?;
         let center = low.iter().zip(&high).map(|(l, h)| (l + h) / 2.0).collect();
         let half = low.iter().zip(&high).map(|(l, h)| (h - l) / 2.0).collect();
         Ok(Self {
@@ -211,12 +183,18 @@ impl Trainer {
             filter,
             objective,
             cfg,
+            joint_box,
             center,
             half,
-            workspace_exits: 0,
-            env_steps: 0,
-            episode: 0,
+            progress: Progress::default(),
+            session_start: Instant::now(),
+            wall_at_start: 0.0,
         })
+    }
+
+    /// The run's settings.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
     }
 
     /// Env units of a normalised action: `center + half ∘ a`.
@@ -237,13 +215,13 @@ impl Trainer {
     }
 
     fn joints(&self, obs: &Value) -> Option<Vec<f64>> {
-        self.filter.as_ref().and_then(|f| f.joints_of(obs))
+        self.joint_box.as_ref().and_then(|j| j.read(obs))
     }
 
     /// Runs one exploration episode, the training iterations, and the evaluation.
     pub fn episode(&mut self) -> Result<EpisodeMetrics, TrainError> {
-        let mut m = EpisodeMetrics { episode: self.episode, ..Default::default() };
-        let seed = self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(self.episode);
+        let mut m = EpisodeMetrics { episode: self.progress.episode, ..Default::default() };
+        let seed = self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(self.progress.episode);
         let t = Instant::now();
         let first = self.env.reset(Some(seed))?;
         m.time_env += t.elapsed().as_secs_f64();
@@ -253,13 +231,13 @@ impl Trainer {
         let mut obs = first.obs;
         self.explorer.reset();
         let mut deviations = Vec::new();
+        let mut episode: Vec<Transition> = Vec::new();
         let last: StepReply = loop {
             let z = stack.state();
             let joints = self.joints(&obs);
             let t = Instant::now();
             let ctx = StepContext { z: &z, joints: joints.as_deref() };
             let prop = self.explorer.propose(Nets { ddpg: &self.ddpg, psi: &self.psi }, &ctx)?;
-            m.time_plan += t.elapsed().as_secs_f64();
             deviations
                 .push(prop.action.iter().zip(&prop.policy).map(|(a, p)| (a - p).powi(2)).sum::<f32>().sqrt() as f64);
             let mut action = prop.action;
@@ -269,13 +247,14 @@ impl Trainer {
                 m.filter_interventions += out.intervened as u64;
                 action = self.normalised(&out.action);
             }
+            m.time_plan += t.elapsed().as_secs_f64();
             let t = Instant::now();
             let step = self.env.step(self.wire(&action))?;
             m.time_env += t.elapsed().as_secs_f64();
             let t = Instant::now();
             stack.push(self.encoder.latent(&step.obs)?);
             m.time_embed += t.elapsed().as_secs_f64();
-            self.replay.push(&Transition {
+            episode.push(Transition {
                 z,
                 a: action,
                 r: step.reward as f32,
@@ -284,30 +263,48 @@ impl Trainer {
                 truncated: step.truncated,
             });
             m.explore_return += step.reward;
-            self.env_steps += 1;
             if step.terminated || step.truncated {
                 break step;
             }
             obs = step.obs;
         };
+        // The episode enters the buffer whole, so a run killed mid-episode leaves no partial one
+        // behind the checkpoint.
+        m.psi_error = self.psi_error(&episode)?;
+        episode.iter().for_each(|t| self.replay.push(t));
+        self.progress.env_steps += episode.len() as u64;
         m.explore_success = last.is_success();
         m.termination = last.termination().unwrap_or("").to_owned();
-        self.workspace_exits += (m.termination == "workspace") as u64;
+        self.progress.workspace_exits += (m.termination == "workspace") as u64;
         let t = Instant::now();
         m.psi_loss = self.learn()?;
         m.time_learn = t.elapsed().as_secs_f64();
-        let (ret, success) = self.evaluate()?;
-        (m.eval_return, m.eval_success) = (ret, success);
-        m.env_steps = self.env_steps;
-        m.workspace_exits = self.workspace_exits;
+        let t = Instant::now();
+        (m.eval_return, m.eval_success) = self.evaluate()?;
+        m.time_eval = t.elapsed().as_secs_f64();
+        m.env_steps = self.progress.env_steps;
+        m.workspace_exits = self.progress.workspace_exits;
         m.mean_plan_deviation = deviations.iter().sum::<f64>() / deviations.len().max(1) as f64;
-        self.episode += 1;
+        self.progress.episode += 1;
+        self.progress.wall_time = self.wall_at_start + self.session_start.elapsed().as_secs_f64();
+        m.wall_time = self.progress.wall_time;
         Ok(m)
+    }
+
+    /// Ψ's `k`-step latent error along one episode ([`crate::pretrain::multistep_error`] at
+    /// k = `psi_error_steps`, or the episode's length if shorter).
+    pub fn psi_error(&self, episode: &[Transition]) -> Result<f64, TrainError> {
+        let Some(last) = episode.last() else { return Ok(0.0) };
+        let states: Vec<Vec<f32>> = episode.iter().map(|t| t.z.clone()).chain([last.z_next.clone()]).collect();
+        let actions: Vec<Vec<f32>> = episode.iter().map(|t| t.a.clone()).collect();
+        let k = self.cfg.psi_error_steps.min(episode.len());
+        let errors = crate::pretrain::multistep_error(&self.psi, &[(&states, &actions)], k)?;
+        Ok(errors.last().copied().unwrap_or(0.0))
     }
 
     /// The per-episode training iterations; returns Ψ's mean loss.
     pub fn learn(&mut self) -> Result<f64, TrainError> {
-        if self.replay.len() < self.cfg.batch {
+        if self.replay.len() < self.cfg.batch || self.cfg.iterations == 0 {
             return Ok(0.0);
         }
         let latent = self.psi.config().latent;
@@ -333,42 +330,38 @@ impl Trainer {
     pub fn evaluate(&mut self) -> Result<(f64, bool), TrainError> {
         let (mut total, mut success) = (0.0, false);
         for k in 0..self.cfg.eval_episodes {
-            let seed = 1_000_000_007u64.wrapping_add(self.episode * 97 + k as u64);
-            let first = self.env.reset(Some(seed))?;
-            let mut stack = Stacked::start(self.encoder.latent(&first.obs)?, self.encoder.stack());
-            loop {
-                let z = Tensor::from_vec(stack.state(), (1, self.psi.config().state()), &Device::Cpu)?;
-                let a = self.ddpg.act(&z)?.flatten_all()?.to_vec1::<f32>()?;
-                let step = self.env.step(self.wire(&a))?;
-                total += step.reward;
-                stack.push(self.encoder.latent(&step.obs)?);
-                if step.terminated || step.truncated {
-                    success = step.is_success();
-                    break;
-                }
-            }
+            let seed = 1_000_000_007u64.wrapping_add(self.progress.episode * 97 + k as u64);
+            let (ret, ok) = self.policy_episode(seed)?;
+            total += ret;
+            success = ok;
         }
         Ok((total / self.cfg.eval_episodes.max(1) as f64, success))
     }
 
-    /// Episodes run so far.
-    pub fn episodes_done(&self) -> u64 {
-        self.episode
-    }
-}
-
-fn probe_latent(encoder: &Encoder, space: &Space) -> Result<usize, TrainError> {
-    match encoder {
-        Encoder::Image { tcn, .. } => Ok(tcn.config().latent),
-        Encoder::Vector { key } => {
-            let s = match key {
-                Some(k) => {
-                    space.get(k).ok_or_else(|| TrainError::Config(format!("the observation has no entry {k:?}")))?
-                }
-                None => space,
-            };
-            let shape = s.box_shape().ok_or_else(|| TrainError::Config("a vector observation must be a box".into()))?;
-            Ok(shape.iter().product())
+    /// One episode of the deterministic actor from a reset with `seed`: its return and success.
+    pub fn policy_episode(&mut self, seed: u64) -> Result<(f64, bool), TrainError> {
+        let first = self.env.reset(Some(seed))?;
+        let mut stack = Stacked::start(self.encoder.latent(&first.obs)?, self.encoder.stack());
+        let mut total = 0.0;
+        loop {
+            let z = Tensor::from_vec(stack.state(), (1, self.psi.config().state()), &Device::Cpu)?;
+            let a = self.ddpg.act(&z)?.flatten_all()?.to_vec1::<f32>()?;
+            let step = self.env.step(self.wire(&a))?;
+            total += step.reward;
+            stack.push(self.encoder.latent(&step.obs)?);
+            if step.terminated || step.truncated {
+                return Ok((total, step.is_success()));
+            }
         }
+    }
+
+    /// Episodes run so far (also those of the sessions before a resume).
+    pub fn episodes_done(&self) -> u64 {
+        self.progress.episode
+    }
+
+    /// The normalised actions of a recorded episode's env-unit ones.
+    pub fn normalise_actions(&self, actions: &[Vec<f64>]) -> Vec<Vec<f32>> {
+        actions.iter().map(|a| self.normalised(a)).collect()
     }
 }

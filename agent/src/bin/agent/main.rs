@@ -4,6 +4,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod bench_collect;
+mod config;
+mod pretrain_cmd;
+mod train_cmd;
+
 use agent::bench;
 
 // Tensor ops allocate and free large temporaries every step; glibc returns them to the kernel and
@@ -15,9 +20,11 @@ use clap::{Args, Parser, Subcommand};
 use rand::SeedableRng;
 
 /// DDPG from pixels with latent trajectory-optimised exploration, over Zenoh envs.
+///
+/// Every subcommand takes `--config FILE.toml` whose keys are its flags; the command line wins.
 #[derive(Parser)]
-#[command(version, about)]
-struct Cli {
+#[command(version, about, args_override_self = true)]
+pub struct Cli {
     #[command(subcommand)]
     command: Command,
 }
@@ -40,8 +47,24 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
-    /// Train DDPG on an env with the chosen explorer (Algorithm 1); one CSV row per episode.
-    Train(TrainArgs),
+    /// Train the embedding (E, D) and Ψ from recorded demonstrations.
+    Pretrain(pretrain_cmd::PretrainArgs),
+    /// Train DDPG on an env with the chosen explorer (Algorithm 1); one CSV row per episode,
+    /// checkpoints, `--resume`.
+    Train(Box<train_cmd::TrainArgs>),
+    /// Run a trained policy deterministically and print its returns and success rate.
+    Eval(train_cmd::EvalArgs),
+    /// Every method × seed of an experiment file, in parallel over its env keys; then the plot
+    /// and the success table (see the experiment module's docs for the file's format).
+    Experiment {
+        /// The experiment file (TOML).
+        file: PathBuf,
+        /// Skip finished runs and continue unfinished ones from their checkpoints.
+        #[arg(long)]
+        resume: bool,
+    },
+    /// Learning curves (PNG) and the Table-I success table of a run or experiment directory.
+    Plot(PlotArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -96,6 +119,9 @@ enum BenchCommand {
         #[arg(long)]
         no_torch: bool,
     },
+    /// Env steps collected per second by each explorer (learning excluded) beside the env's own
+    /// rate with random actions, and the time per step split into env, embedding and planning.
+    Collect(bench_collect::CollectArgs),
     /// Planning time per call (initial plan + 20 iterations) for several horizons, unconstrained
     /// (L-BFGS) and constrained (SCP), beside torch.optim.LBFGS on the same weights.
     Plan {
@@ -124,54 +150,28 @@ enum BenchCommand {
     },
 }
 
-/// `agent train`'s flags.
+/// `agent plot`'s flags.
 #[derive(Args)]
-struct TrainArgs {
-    #[command(flatten)]
-    conn: Conn,
-    /// Exploration strategy.
-    #[arg(long, value_enum, default_value = "ou")]
-    explore: agent::explore::ExploreKind,
-    /// Trajectory optimisation respects the env's joint and Cartesian boxes (SCP) or only the
-    /// action box (the paper's L-BFGS).
+struct PlotArgs {
+    /// A run directory (with metrics.csv) or an experiment directory (METHOD/seedK/metrics.csv).
+    dir: PathBuf,
+    /// Episodes per success window (Table I: 50).
+    #[arg(long, default_value_t = 50)]
+    window: usize,
+    /// Savitzky–Golay smoothing (window 21, order 1) of the mean curves.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
-    constrained: bool,
-    /// Pass every executed action through the safety filter (envs with a joint box).
-    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
-    filter: bool,
-    /// Critic: Q(z, a) or V(z) with the policy gradient through Ψ.
-    #[arg(long, value_enum, default_value = "q")]
-    critic: agent::ddpg::CriticKind,
-    /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
-    #[arg(long, value_enum, default_value = "q")]
-    objective: agent::explore::Objective,
-    /// Planning horizon H (H+1 planned actions).
-    #[arg(long, default_value_t = 3)]
-    horizon: usize,
-    /// Episodes to train.
-    #[arg(long, default_value_t = 10)]
-    episodes: u64,
-    /// Training iterations after each episode (paper: 1000).
-    #[arg(long, default_value_t = 1000)]
-    iterations: usize,
-    /// Minibatch size.
-    #[arg(long, default_value_t = 64)]
-    batch: usize,
-    /// The observation entry holding a float vector used directly as the state (e.g. `state`);
-    /// without it and without --embedding, a box observation is used whole.
+    smooth: bool,
+    /// Success of the exploration episodes (the paper's executions) or of the evaluation episodes.
+    #[arg(long, default_value = "explore", value_parser = ["explore", "eval"])]
+    success: String,
+    /// A TOML file of flags; flags on the command line win.
     #[arg(long)]
-    obs_key: Option<String>,
-    /// Seed of networks, replay, noise and resets.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Where the metrics CSV goes.
-    #[arg(long, default_value = "runs/train")]
-    out: PathBuf,
+    config: Option<PathBuf>,
 }
 
 /// How to reach an env.
 #[derive(Args, Clone)]
-struct Conn {
+pub struct Conn {
     /// The env's key prefix, as given to `envserver serve --key`.
     #[arg(long, default_value = "rlenv/mock")]
     env: String,
@@ -187,6 +187,18 @@ struct Conn {
     /// Seconds to wait for the env server to appear.
     #[arg(long, default_value_t = 10.0)]
     connect_timeout: f64,
+}
+
+impl Default for Conn {
+    fn default() -> Self {
+        Self {
+            env: "rlenv/mock".into(),
+            connect: Vec::new(),
+            zenoh_config: None,
+            client_id: None,
+            connect_timeout: 10.0,
+        }
+    }
 }
 
 impl Conn {
@@ -210,7 +222,14 @@ fn main() -> ExitCode {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
-    match run(Cli::parse()) {
+    let argv = match config::expand(std::env::args().collect()) {
+        Ok(argv) => argv,
+        Err(e) => {
+            eprintln!("agent: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match run(Cli::parse_from(argv)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("agent: {e}");
@@ -227,7 +246,11 @@ fn run(cli: Cli) -> Result<(), EnvError> {
             println!("{}", serde_json::to_string_pretty(&value.to_json()).expect("json"));
         }
         Command::Random { conn, episodes, seed } => random_episodes(&conn, episodes, seed)?,
-        Command::Train(args) => train(args)?,
+        Command::Pretrain(args) => pretrain_cmd::pretrain(args).map_err(EnvError::Usage)?,
+        Command::Train(args) => train_cmd::train(*args).map_err(EnvError::Usage)?,
+        Command::Eval(args) => train_cmd::eval(args).map_err(EnvError::Usage)?,
+        Command::Experiment { file, resume } => experiment(&file, resume).map_err(EnvError::Usage)?,
+        Command::Plot(args) => plot(&args).map_err(EnvError::Usage)?,
         Command::Bench { which: BenchCommand::Step { conn, echo_key, echo_connect, unix, steps, warmup, json } } => {
             let cfg = bench::StepBenchConfig {
                 env: conn.env.clone(),
@@ -259,6 +282,7 @@ fn run(cli: Cli) -> Result<(), EnvError> {
             };
             print!("{}", bench::learn::table(threads, &candle, torch.as_ref()));
         }
+        Command::Bench { which: BenchCommand::Collect(args) } => bench_collect::run(args).map_err(EnvError::Usage)?,
         Command::Bench {
             which: BenchCommand::Plan { env, connect, horizons, calls, torch_python, torch_script, no_torch },
         } => {
@@ -285,59 +309,32 @@ fn run(cli: Cli) -> Result<(), EnvError> {
     Ok(())
 }
 
-fn train(a: TrainArgs) -> Result<(), EnvError> {
-    use agent::explore::{ExploreConfig, TrajOptConfig};
-    let usage = |e: &dyn std::fmt::Display| EnvError::Usage(e.to_string());
-    let env = ZenohEnv::connect(&a.conn.env, a.conn.config())?;
-    let spec = env.spec().clone();
-    let trajopt = TrajOptConfig { objective: a.objective, ..TrajOptConfig::paper(a.horizon, a.constrained) };
-    let explore = ExploreConfig { trajopt, ..ExploreConfig::paper(a.explore, a.horizon, a.constrained) };
-    let explorer = agent::explore::build(&spec, &explore, a.seed + 30).map_err(|e| usage(&e))?;
-    let filter =
-        match a.filter {
-            true => Some(agent::explore::filter::SafetyFilter::from_spec(&spec).map_err(|e| usage(&e))?.ok_or_else(
-                || EnvError::Usage("--filter true needs an env with a joint_box (position-delta control)".into()),
-            )?),
-            false => None,
-        };
-    let encoder = agent::train::Encoder::Vector { key: a.obs_key.clone() };
-    let cfg =
-        agent::train::TrainConfig { iterations: a.iterations, batch: a.batch, seed: a.seed, ..Default::default() };
-    let critic = a.critic;
-    let mut trainer = agent::train::Trainer::new(
-        env,
-        encoder,
-        move |s, m| agent::ddpg::DdpgConfig::paper(s, m, critic),
-        explorer,
-        filter,
-        a.objective,
-        cfg,
-    )
-    .map_err(|e| usage(&e))?;
-    std::fs::create_dir_all(&a.out).map_err(|e| usage(&e))?;
-    let path = a.out.join("metrics.csv");
-    let mut csv = csv::Writer::from_path(&path).map_err(|e| usage(&e))?;
-    let bar = indicatif::ProgressBar::new(a.episodes);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed_precise}]")
-            .expect("template"),
-    );
-    for _ in 0..a.episodes {
-        let m = trainer.episode().map_err(|e| usage(&e))?;
-        bar.set_message(format!("explore {:.2} eval {:.2}", m.explore_return, m.eval_return));
-        bar.inc(1);
-        csv.serialize(&m).map_err(|e| usage(&e))?;
-        csv.flush().map_err(|e| usage(&e))?;
-        bar.println(format!(
-            "episode {}: exploration return {:.3}, evaluation return {:.3}{}",
-            m.episode,
-            m.explore_return,
-            m.eval_return,
-            if m.termination.is_empty() { String::new() } else { format!(" ({})", m.termination) }
-        ));
+fn experiment(file: &std::path::Path, resume: bool) -> Result<(), String> {
+    let cfg = agent::experiment::ExperimentConfig::load(file).map_err(|e| e.to_string())?;
+    let bin = std::env::current_exe().map_err(|e| format!("cannot find the agent binary: {e}"))?;
+    let outcomes = agent::experiment::run(&cfg, &bin, resume, file).map_err(|e| e.to_string())?;
+    for o in &outcomes {
+        println!("{} seed {}: {} ({:.0} s)", o.method, o.seed, o.status, o.seconds);
     }
-    bar.finish();
-    println!("metrics: {}", path.display());
+    let opts = agent::report::ReportOptions::default();
+    let report = agent::report::report_dir(&cfg.out, &opts).map_err(|e| e.to_string())?;
+    print!("{}", report.to_text());
+    println!("plot: {}", cfg.out.join("curves.png").display());
+    Ok(())
+}
+
+fn plot(a: &PlotArgs) -> Result<(), String> {
+    let column = match a.success.as_str() {
+        "eval" => agent::report::SuccessColumn::Eval,
+        _ => agent::report::SuccessColumn::Explore,
+    };
+    let mut opts = agent::report::ReportOptions::default();
+    opts.success.window = a.window;
+    opts.success.column = column;
+    opts.plot.smooth = a.smooth;
+    let report = agent::report::report_dir(&a.dir, &opts).map_err(|e| e.to_string())?;
+    print!("{}", report.to_text());
+    println!("plot: {}", a.dir.join("curves.png").display());
     Ok(())
 }
 

@@ -1,0 +1,403 @@
+//! Experiments: every method of a config × every seed, each run an `agent train` process in
+//! `OUT/<method>/seed<k>/`, as many at once as there are env keys (one run per env server at a
+//! time). With `--resume` finished runs are skipped and unfinished ones continue from their
+//! checkpoints, so a long experiment goes in chunks.
+//!
+//! ```toml
+//! out = "results/baxter/table1"
+//! seeds = [0, 1, 2, 3, 4]
+//! envs = ["rlenv/twin-0", "rlenv/twin-1"]      # one run at a time on each
+//! [server]                                      # optional: start one server per key
+//! command = [".venv/bin/python", "-m", "envserver", "serve", "py_envs/baxter/twin"]
+//! base_port = 7600                              # key i listens on tcp/127.0.0.1:(base_port + i)
+//! # ports = [7600, 7611]                        # or these, one per key
+//! [train]                                       # flags of `agent train` shared by every method
+//! episodes = 300
+//! critic = "v"
+//! [methods.ou]
+//! explore = "ou"
+//! [methods.trajopt-h3]
+//! explore = "trajopt"
+//! horizon = 3
+//! ```
+
+use std::collections::VecDeque;
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use indexmap::IndexMap;
+
+/// Why an experiment could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// The config file is unreadable or wrong.
+    #[error("experiment config {path}: {message}")]
+    Config {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// An env server did not come up.
+    #[error("env server for {key}: {message}")]
+    Server {
+        /// Its key.
+        key: String,
+        /// What happened.
+        message: String,
+    },
+    /// Files or processes.
+    #[error("{0}")]
+    Io(String),
+    /// Some runs failed; the others are complete.
+    #[error("{failed} of {total} runs failed; see their log.txt: {logs}")]
+    Runs {
+        /// Failed runs.
+        failed: usize,
+        /// All runs.
+        total: usize,
+        /// Their logs.
+        logs: String,
+    },
+}
+
+/// Env servers the experiment starts itself.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServerConfig {
+    /// The serve command without `--key` and `--listen`.
+    pub command: Vec<String>,
+    /// Key i listens on `tcp/127.0.0.1:(base_port + i)`...
+    #[serde(default = "default_port")]
+    pub base_port: u16,
+    /// ...unless ports are listed, one per key.
+    #[serde(default)]
+    pub ports: Vec<u16>,
+}
+
+fn default_port() -> u16 {
+    7600
+}
+
+/// An experiment file.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Where the runs go (relative to the working directory).
+    pub out: PathBuf,
+    /// Seeds; every method runs once per seed.
+    pub seeds: Vec<u64>,
+    /// Env keys; one run at a time on each.
+    #[serde(default = "default_envs")]
+    pub envs: Vec<String>,
+    /// Zenoh endpoints when the servers are not started by the experiment.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Servers to start, one per key.
+    #[serde(default)]
+    pub server: Option<ServerConfig>,
+    /// `agent train` flags shared by every method.
+    #[serde(default)]
+    pub train: toml::Table,
+    /// Methods by name: their own `agent train` flags (over `train`'s).
+    pub methods: IndexMap<String, toml::Table>,
+}
+
+fn default_envs() -> Vec<String> {
+    vec!["rlenv/mock".into()]
+}
+
+/// Flags an experiment sets itself per run.
+const OWN: [&str; 5] = ["env", "connect", "seed", "out", "resume"];
+
+impl ExperimentConfig {
+    /// Reads and checks a config file.
+    pub fn load(path: &Path) -> Result<Self, ExperimentError> {
+        let err = |message: String| ExperimentError::Config { path: path.display().to_string(), message };
+        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
+        if cfg.seeds.is_empty() || cfg.methods.is_empty() || cfg.envs.is_empty() {
+            return Err(err("needs at least one seed, one method and one env key".into()));
+        }
+        if let Some(s) = cfg.server.as_ref().filter(|s| !s.ports.is_empty() && s.ports.len() != cfg.envs.len()) {
+            return Err(err(format!("[server] lists {} ports for {} env keys", s.ports.len(), cfg.envs.len())));
+        }
+        for (name, table) in
+            std::iter::once(("train", &cfg.train)).chain(cfg.methods.iter().map(|(k, v)| (k.as_str(), v)))
+        {
+            if let Some(k) = table.keys().find(|k| OWN.contains(&k.replace('-', "_").as_str())) {
+                return Err(err(format!(
+                    "[{name}] sets `{k}`, which the experiment sets per run (use seeds/envs/out)"
+                )));
+            }
+        }
+        if let Some(bad) = cfg.methods.keys().find(|m| m.is_empty() || m.contains(['/', '\\', ' '])) {
+            return Err(err(format!("method name {bad:?} must be a plain directory name")));
+        }
+        Ok(cfg)
+    }
+
+    /// Every run, methods in file order, then seeds.
+    pub fn runs(&self) -> Vec<RunSpec> {
+        let mut out = Vec::new();
+        for (method, table) in &self.methods {
+            for &seed in &self.seeds {
+                let mut flags = self.train.clone();
+                flags.extend(table.clone());
+                let episodes = flags.get("episodes").and_then(toml::Value::as_integer).unwrap_or(10) as u64;
+                let dir = self.out.join(method).join(format!("seed{seed}"));
+                out.push(RunSpec { method: method.clone(), seed, dir, flags, episodes });
+            }
+        }
+        out
+    }
+}
+
+/// One run of an experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSpec {
+    /// Method name.
+    pub method: String,
+    /// Seed.
+    pub seed: u64,
+    /// Its directory.
+    pub dir: PathBuf,
+    /// Its `agent train` flags.
+    pub flags: toml::Table,
+    /// Episodes it trains.
+    pub episodes: u64,
+}
+
+impl RunSpec {
+    /// Rows in its metrics CSV so far (episodes finished).
+    pub fn episodes_done(&self) -> u64 {
+        let Ok(f) = std::fs::File::open(self.dir.join("metrics.csv")) else { return 0 };
+        (std::io::BufReader::new(f).lines().count() as u64).saturating_sub(1)
+    }
+
+    /// Finished: every episode in the CSV and a final checkpoint.
+    pub fn finished(&self) -> bool {
+        self.episodes_done() >= self.episodes && crate::train::latest_checkpoint(&self.dir).is_some()
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RunOutcome {
+    /// Method name.
+    pub method: String,
+    /// Seed.
+    pub seed: u64,
+    /// `done`, `skipped` (already finished), or `failed (exit status)`.
+    pub status: String,
+    /// Seconds this session spent on it.
+    pub seconds: f64,
+}
+
+struct Servers(Vec<Child>);
+
+impl Drop for Servers {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn start_servers(cfg: &ExperimentConfig, logs: &Path) -> Result<(Servers, Vec<Vec<String>>), ExperimentError> {
+    let Some(server) = &cfg.server else { return Ok((Servers(Vec::new()), vec![cfg.connect.clone(); cfg.envs.len()])) };
+    let mut children = Servers(Vec::new());
+    let mut endpoints = Vec::new();
+    for (i, key) in cfg.envs.iter().enumerate() {
+        let port = server.ports.get(i).map_or(server.base_port as usize + i, |&p| p as usize);
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let (prog, args) = server
+            .command
+            .split_first()
+            .ok_or_else(|| ExperimentError::Server { key: key.clone(), message: "[server] command is empty".into() })?;
+        let log = logs.join(format!("server-{i}.log"));
+        let file = std::fs::File::create(&log).map_err(|e| ExperimentError::Io(format!("{}: {e}", log.display())))?;
+        let err_file = file.try_clone().map_err(|e| ExperimentError::Io(e.to_string()))?;
+        let child = Command::new(prog)
+            .args(args)
+            .args(["--key", key, "--listen", &endpoint])
+            .stdout(file)
+            .stderr(err_file)
+            .spawn()
+            .map_err(|e| ExperimentError::Server { key: key.clone(), message: format!("cannot start {prog}: {e}") })?;
+        children.0.push(child);
+        wait_serving(&log, children.0.last_mut().expect("pushed"), key)?;
+        endpoints.push(vec![endpoint]);
+    }
+    Ok((children, endpoints))
+}
+
+fn wait_serving(log: &Path, child: &mut Child, key: &str) -> Result<(), ExperimentError> {
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(120) {
+        if std::fs::read_to_string(log).is_ok_and(|t| t.contains("envserver: serving")) {
+            return Ok(());
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            return Err(ExperimentError::Server {
+                key: key.into(),
+                message: format!("exited with {status} before serving; see {}", log.display()),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Err(ExperimentError::Server { key: key.into(), message: format!("not serving after 120 s; see {}", log.display()) })
+}
+
+/// Runs every unfinished run with `agent_bin train`, one per env key at a time; shows progress
+/// and returns each run's outcome (an error lists the failed runs' logs).
+/// `file` (the config) is copied into `OUT/experiment.toml`, and `OUT/sessions.jsonl` gains a
+/// line per session: the command, the commit, the start time and the wall time.
+pub fn run(
+    cfg: &ExperimentConfig,
+    agent_bin: &Path,
+    resume: bool,
+    file: &Path,
+) -> Result<Vec<RunOutcome>, ExperimentError> {
+    let io = |e: std::io::Error, p: &Path| ExperimentError::Io(format!("{}: {e}", p.display()));
+    let runs = cfg.runs();
+    if !resume {
+        if let Some(r) = runs.iter().find(|r| r.dir.exists()) {
+            return Err(ExperimentError::Io(format!(
+                "{} already exists; pass --resume to continue the experiment, or change `out`",
+                r.dir.display()
+            )));
+        }
+    }
+    std::fs::create_dir_all(&cfg.out).map_err(|e| io(e, &cfg.out))?;
+    let copy = cfg.out.join("experiment.toml");
+    std::fs::copy(file, &copy).map_err(|e| io(e, &copy))?;
+    let session_start = Instant::now();
+    let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (_servers, endpoints) = start_servers(cfg, &cfg.out)?;
+    let queue = Arc::new(Mutex::new(runs.iter().cloned().collect::<VecDeque<_>>()));
+    let outcomes = Arc::new(Mutex::new(Vec::new()));
+    let total: u64 = runs.iter().map(|r| r.episodes).sum();
+    let bars = indicatif::MultiProgress::new();
+    let all = bars.add(indicatif::ProgressBar::new(total));
+    all.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes, all runs [{elapsed_precise}<{eta}]")
+            .expect("template"),
+    );
+    let active: Arc<Mutex<Vec<Option<RunSpec>>>> = Arc::new(Mutex::new(vec![None; cfg.envs.len()]));
+    let style = indicatif::ProgressStyle::with_template("  {prefix:32} {bar:20} {pos}/{len}").expect("template");
+    let worker_bars: Vec<_> =
+        cfg.envs.iter().map(|_| bars.add(indicatif::ProgressBar::new(0).with_style(style.clone()))).collect();
+    let workers: Vec<_> = cfg
+        .envs
+        .iter()
+        .enumerate()
+        .map(|(i, key)| {
+            let (queue, outcomes, active) = (queue.clone(), outcomes.clone(), active.clone());
+            let (key, connect, bin) = (key.clone(), endpoints[i].clone(), agent_bin.to_path_buf());
+            let bar = worker_bars[i].clone();
+            std::thread::spawn(move || loop {
+                let Some(r) = queue.lock().expect("queue").pop_front() else {
+                    bar.finish_and_clear();
+                    return;
+                };
+                bar.set_prefix(format!("{} seed {} ({key})", r.method, r.seed));
+                bar.set_length(r.episodes);
+                active.lock().expect("active")[i] = Some(r.clone());
+                let outcome = run_one(&r, &bin, &key, &connect, resume);
+                active.lock().expect("active")[i] = None;
+                outcomes.lock().expect("outcomes").push(outcome);
+            })
+        })
+        .collect();
+    while workers.iter().any(|w| !w.is_finished()) {
+        let done: u64 = runs.iter().map(|r| r.episodes_done().min(r.episodes)).sum();
+        all.set_position(done);
+        for (bar, r) in worker_bars.iter().zip(active.lock().expect("active").iter()) {
+            if let Some(r) = r {
+                bar.set_position(r.episodes_done());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    for w in workers {
+        w.join().map_err(|_| ExperimentError::Io("a worker thread panicked".into()))?;
+    }
+    all.set_position(runs.iter().map(|r| r.episodes_done().min(r.episodes)).sum());
+    all.finish();
+    let outcomes = Arc::try_unwrap(outcomes).expect("workers joined").into_inner().expect("outcomes");
+    let session = serde_json::json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "commit": commit(),
+        "started_unix": started,
+        "wall_time_s": session_start.elapsed().as_secs_f64(),
+        "runs": outcomes,
+    });
+    let log = cfg.out.join("sessions.jsonl");
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&log).map_err(|e| io(e, &log))?;
+    std::io::Write::write_all(&mut f, format!("{session}\n").as_bytes()).map_err(|e| io(e, &log))?;
+    let failed: Vec<String> = outcomes
+        .iter()
+        .filter(|o| o.status.starts_with("failed"))
+        .map(|o| cfg.out.join(&o.method).join(format!("seed{}", o.seed)).join("log.txt").display().to_string())
+        .collect();
+    match failed.is_empty() {
+        true => Ok(outcomes),
+        false => Err(ExperimentError::Runs { failed: failed.len(), total: outcomes.len(), logs: failed.join(", ") }),
+    }
+}
+
+/// The checked-out commit, with `-dirty` when the tree has changes; `unknown` outside git.
+fn commit() -> String {
+    let git = |args: &[&str]| Command::new("git").args(args).output().ok().filter(|o| o.status.success());
+    match git(&["rev-parse", "HEAD"]) {
+        Some(o) => {
+            let head = String::from_utf8_lossy(&o.stdout).trim().to_owned();
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|o| !o.stdout.is_empty());
+            if dirty {
+                format!("{head}-dirty")
+            } else {
+                head
+            }
+        }
+        None => "unknown".into(),
+    }
+}
+
+fn run_one(r: &RunSpec, bin: &Path, key: &str, connect: &[String], resume: bool) -> RunOutcome {
+    let start = Instant::now();
+    let outcome = |status: String| RunOutcome {
+        method: r.method.clone(),
+        seed: r.seed,
+        status,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    if resume && r.finished() {
+        return outcome("skipped".into());
+    }
+    let result = (|| -> std::io::Result<std::process::ExitStatus> {
+        std::fs::create_dir_all(&r.dir)?;
+        let flags = r.dir.join("train.toml");
+        std::fs::write(&flags, toml::to_string(&r.flags).map_err(std::io::Error::other)?)?;
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(r.dir.join("log.txt"))?;
+        let mut cmd = Command::new(bin);
+        cmd.arg("train").arg("--config").arg(&flags).args(["--env", key, "--seed", &r.seed.to_string()]);
+        cmd.arg("--out").arg(&r.dir);
+        connect.iter().for_each(|c| {
+            cmd.args(["--connect", c]);
+        });
+        if resume {
+            cmd.arg("--resume");
+        }
+        cmd.stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log).status()
+    })();
+    match result {
+        Ok(s) if s.success() => outcome("done".into()),
+        Ok(s) => outcome(format!("failed ({s})")),
+        Err(e) => outcome(format!("failed ({e})")),
+    }
+}

@@ -1,0 +1,677 @@
+//! Pretraining from recorded demonstrations (paper Sec. IV, Baxter: "the autoencoder network as
+//! well as the dynamics network were trained with a demonstration dataset"): the embedding E, D
+//! (Eqs. 1–2) first, then, with E frozen, the dynamics Ψ (Eq. 5) on the demonstrations' latents.
+//! The result is saved to and loaded from a checkpoint directory ([`crate::checkpoint`] layout),
+//! and the demonstrations become replay-buffer episodes (the paper seeds the buffer with 5
+//! successful ones).
+//!
+//! Demonstrations are episodes recorded by `envserver serve --record DIR` (PROTOCOL.md §11).
+//! Actions are stored in env units; everything here hands out normalised actions
+//! `(a − c) / h` with `c = (low + high) / 2`, `h = (high − low) / 2`, the units π, Q and Ψ use.
+//! Everything runs on the CPU, as the trainer does.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use rand::Rng;
+
+use crate::checkpoint::{self, CheckpointError, Meta};
+use crate::dynamics::{Dynamics, DynamicsConfig};
+use crate::embedding::{self, DemoError, Demonstrations, EmbeddingConfig, Tcn};
+use crate::env::record::{RecordError, Recording};
+use crate::env::DType;
+use crate::nn::rng;
+use crate::replay::Replay;
+
+/// Format version of a pretraining checkpoint's `meta.json` `config`.
+pub const FORMAT: u32 = 1;
+
+/// Frames per embedding call: bounds the memory of one forward pass over a long recording.
+const EMBED_CHUNK: usize = 256;
+
+/// Rows per Ψ call when unrolling: the same bound for [`multistep_error`].
+const PREDICT_CHUNK: usize = 4096;
+
+/// Updates the reported final losses average over: one step's loss is a noisy minibatch value.
+const LOSS_WINDOW: usize = 100;
+
+/// Why pretraining, saving or loading failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PretrainError {
+    /// The directory holds no recordings.
+    #[error("no .npz in {dir}: record demonstrations with `python -m py_envs.baxter.collect --out {dir}` or `envserver serve ENV --record {dir}`")]
+    EmptyDir {
+        /// The directory.
+        dir: PathBuf,
+    },
+    /// No recordings were passed in.
+    #[error("no recordings given: pretraining needs at least one demonstration episode (`envserver serve ENV --record DIR`)")]
+    NoRecordings,
+    /// A recording could not be read.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    /// The recordings cannot train the embedding.
+    #[error(transparent)]
+    Demo(#[from] DemoError),
+    /// Recordings of different envs were mixed.
+    #[error("{first} was recorded from env spec {first_spec} but {other} from {other_spec}; pretrain on one env's recordings only (one directory per env)")]
+    SpecMismatch {
+        /// A recording.
+        first: PathBuf,
+        /// Its spec hash.
+        first_spec: String,
+        /// A recording of another spec.
+        other: PathBuf,
+        /// That one's spec hash.
+        other_spec: String,
+    },
+    /// A recording does not say which env it came from.
+    #[error("{path}: meta_json has no spec_sha256; re-record it with a current `envserver serve --record`")]
+    NoSpec {
+        /// The recording.
+        path: PathBuf,
+    },
+    /// A recording's arrays do not fit (shapes, dtypes, image size).
+    #[error("{path}: {message}")]
+    Content {
+        /// The recording.
+        path: PathBuf,
+        /// What does not fit.
+        message: String,
+    },
+    /// The action bounds do not fit the recorded actions, or are not a proper box.
+    #[error("action bounds: {0}; pass the env spec's finite Box bounds (low < high), one per action dimension")]
+    Bounds(String),
+    /// The configuration cannot be used.
+    #[error("pretraining configuration: {0}")]
+    Config(String),
+    /// The checkpoint files could not be written or read.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// `meta.json` does not describe a pretraining checkpoint.
+    #[error("{path} is not a pretraining checkpoint ({message}); point to a directory written by `Pretrained::save`")]
+    NotPretrained {
+        /// The `meta.json`.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+    /// A network failed.
+    #[error("networks: {0}")]
+    Nets(#[from] candle_core::Error),
+}
+
+/// What to train and how long.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PretrainConfig {
+    /// The image observation (`obs.<key>` in the recordings; `None` for a plain image
+    /// observation), e.g. `Some("image")`.
+    pub image_key: Option<String>,
+    /// Latents per state (Baxter 1, cheetah 3).
+    pub stack: usize,
+    /// The embedding; its `image` size is replaced by the demonstrations' frame size.
+    pub embedding: EmbeddingConfig,
+    /// Adam steps on Eqs. 1–2.
+    pub tcn_updates: usize,
+    /// Triples per embedding step.
+    pub tcn_batch: usize,
+    /// Adam steps on Eq. 5.
+    pub psi_updates: usize,
+    /// Transitions per Ψ step.
+    pub psi_batch: usize,
+    /// Steps K of the multi-step latent error reported after training.
+    pub horizon: usize,
+    /// Seeds every initialisation and every sampler.
+    pub seed: u64,
+}
+
+impl PretrainConfig {
+    /// Defaults where the paper is silent (DESIGN.md): TCN batch 32, Ψ batch 64, 5000 steps of
+    /// each, multi-step error up to K = 5, image key `image`.
+    pub fn paper(stack: usize) -> Self {
+        Self {
+            image_key: Some("image".into()),
+            stack,
+            embedding: EmbeddingConfig::default(),
+            tcn_updates: 5000,
+            tcn_batch: 32,
+            psi_updates: 5000,
+            psi_batch: 64,
+            horizon: 5,
+            seed: 0,
+        }
+    }
+}
+
+/// Which network a progress report is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// The embedding (loss: L_ae + L_contr, Eqs. 1–2).
+    Tcn,
+    /// The dynamics (loss: Eq. 5).
+    Psi,
+}
+
+/// Final training losses and Ψ's fit, for reports. Losses are means over the last 100 updates
+/// (`None` where no update ran).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Losses {
+    /// ‖I_t − D(E(I_t))‖ (Eq. 2).
+    pub tcn_ae: Option<f32>,
+    /// The contrastive term of Eq. 2.
+    pub tcn_contr: Option<f32>,
+    /// Eq. 5.
+    pub psi: Option<f32>,
+    /// [`multistep_error`] of Ψ on the demonstrations, k = 1..K.
+    pub psi_multistep: Vec<f64>,
+    /// [`still_error`] on the demonstrations: what predicting "no change" would score.
+    pub still_multistep: Vec<f64>,
+}
+
+/// The pretrained embedding and dynamics, with what they were trained for.
+pub struct Pretrained {
+    /// E and D, frozen from here on.
+    pub tcn: Tcn,
+    /// Ψ, trained on the frozen latents.
+    pub psi: Dynamics,
+    /// The configuration, with the embedding's image size as trained.
+    pub cfg: PretrainConfig,
+    /// The env spec hash the recordings name.
+    pub spec_sha256: String,
+    /// Action box, lower bounds (env units).
+    pub action_low: Vec<f64>,
+    /// Action box, upper bounds (env units).
+    pub action_high: Vec<f64>,
+    /// Final losses and Ψ's multi-step error.
+    pub losses: Losses,
+}
+
+/// What `meta.json`'s `config` holds for a pretraining checkpoint.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Saved {
+    kind: String,
+    pretrain: PretrainConfig,
+    embedding: EmbeddingConfig,
+    dynamics: DynamicsConfig,
+    action_low: Vec<f64>,
+    action_high: Vec<f64>,
+    losses: Losses,
+}
+
+/// The `kind` a pretraining checkpoint's config names, so a trainer checkpoint is not mistaken
+/// for one.
+const KIND: &str = "pretrain";
+
+impl Pretrained {
+    /// Writes E, D and Ψ (tensor prefixes `tcn.` and `psi.`) and every configuration into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<(), PretrainError> {
+        let saved = Saved {
+            kind: KIND.into(),
+            pretrain: self.cfg.clone(),
+            embedding: self.tcn.config().clone(),
+            dynamics: self.psi.config().clone(),
+            action_low: self.action_low.clone(),
+            action_high: self.action_high.clone(),
+            losses: self.losses.clone(),
+        };
+        let config = serde_json::to_value(&saved)
+            .map_err(|e| PretrainError::Config(format!("cannot serialise the configuration: {e}")))?;
+        let meta = Meta { format: FORMAT, spec_sha256: self.spec_sha256.clone(), config };
+        checkpoint::save(dir, &[("tcn.", self.tcn.params()), ("psi.", self.psi.params())], &meta)?;
+        Ok(())
+    }
+
+    /// Rebuilds E, D and Ψ from the stored configurations and loads their weights.
+    pub fn load(dir: &Path) -> Result<Self, PretrainError> {
+        let meta = checkpoint::read_meta(dir)?;
+        let not = |message: String| PretrainError::NotPretrained { path: dir.join(checkpoint::META), message };
+        if meta.format != FORMAT {
+            return Err(not(format!("format {} where {FORMAT} is expected", meta.format)));
+        }
+        let saved: Saved = serde_json::from_value(meta.config).map_err(|e| not(e.to_string()))?;
+        if saved.kind != KIND {
+            return Err(not(format!("it holds {:?} networks", saved.kind)));
+        }
+        // The seeds only fill the networks until the stored weights replace every parameter.
+        let tcn = Tcn::new(saved.embedding, 0, &Device::Cpu)?;
+        let psi = Dynamics::new(saved.dynamics, 0, &Device::Cpu)?;
+        checkpoint::load(dir, &[("tcn.", tcn.params()), ("psi.", psi.params())], &meta.spec_sha256)?;
+        Ok(Self {
+            tcn,
+            psi,
+            cfg: saved.pretrain,
+            spec_sha256: meta.spec_sha256,
+            action_low: saved.action_low,
+            action_high: saved.action_high,
+            losses: saved.losses,
+        })
+    }
+
+    /// Refuses networks pretrained for another env (`spec_sha256` is the env's `EnvSpec::hash`;
+    /// `dir` names the checkpoint in the error).
+    pub fn check_spec(&self, spec_sha256: &str, dir: &Path) -> Result<(), PretrainError> {
+        if self.spec_sha256 != spec_sha256 {
+            return Err(CheckpointError::SpecMismatch {
+                path: dir.into(),
+                found: self.spec_sha256.clone(),
+                want: spec_sha256.into(),
+            }
+            .into());
+        }
+        Ok(())
+    }
+}
+
+/// The action box the recordings carry (PROTOCOL.md §11: `meta_json.action_low`, `action_high`),
+/// the same in every recording.
+pub fn action_bounds(recs: &[Recording]) -> Result<(Vec<f64>, Vec<f64>), PretrainError> {
+    let bounds = |r: &Recording| -> Result<(Vec<f64>, Vec<f64>), PretrainError> {
+        let get = |name: &str| {
+            serde_json::from_value::<Vec<f64>>(r.meta.get(name).cloned().unwrap_or_default()).map_err(|_| {
+                PretrainError::Bounds(format!(
+                    "{} has no {name} in its meta_json; record with an envserver that writes the action bounds (a Box action space)",
+                    r.path.display()
+                ))
+            })
+        };
+        Ok((get("action_low")?, get("action_high")?))
+    };
+    let first = recs.first().ok_or(PretrainError::NoRecordings)?;
+    let want = bounds(first)?;
+    for r in &recs[1..] {
+        if bounds(r)? != want {
+            return Err(PretrainError::Bounds(format!(
+                "{} and {} were recorded with different action bounds",
+                first.path.display(),
+                r.path.display()
+            )));
+        }
+    }
+    Ok(want)
+}
+
+/// Opens every `.npz` in `dir` (in name order, so in episode order for one server boot).
+pub fn open_recordings(dir: &Path) -> Result<Vec<Recording>, PretrainError> {
+    let paths = Recording::list(dir)?;
+    if paths.is_empty() {
+        return Err(PretrainError::EmptyDir { dir: dir.into() });
+    }
+    Ok(paths.iter().map(Recording::open).collect::<Result<_, _>>()?)
+}
+
+/// The env spec hash all `recs` share.
+pub fn spec_of(recs: &[Recording]) -> Result<String, PretrainError> {
+    let spec = |r: &Recording| {
+        r.meta
+            .get("spec_sha256")
+            .and_then(serde_json::Value::as_str)
+            .map(str::to_owned)
+            .ok_or_else(|| PretrainError::NoSpec { path: r.path.clone() })
+    };
+    let first = recs.first().ok_or(PretrainError::NoRecordings)?;
+    let want = spec(first)?;
+    for r in &recs[1..] {
+        let found = spec(r)?;
+        if found != want {
+            return Err(PretrainError::SpecMismatch {
+                first: first.path.clone(),
+                first_spec: want,
+                other: r.path.clone(),
+                other_spec: found,
+            });
+        }
+    }
+    Ok(want)
+}
+
+/// Stacks per-step latents into states of `stack` latents, oldest first: at the start the first
+/// latent fills the stack (`[z0, z0, z0]`, then `[z0, z0, z1]`, …), as the trainer does at a reset.
+pub fn stack_latents(latents: &[Vec<f32>], stack: usize) -> Vec<Vec<f32>> {
+    (0..latents.len())
+        .map(|t| (0..stack).flat_map(|j| latents[(t + j + 1).saturating_sub(stack)].iter().copied()).collect())
+        .collect()
+}
+
+/// The frames of `rec` under `key`, checked to be `uint8 [T+1, H, W, 3]` of the embedding's size.
+fn frames<'a>(tcn: &Tcn, rec: &'a Recording, key: Option<&str>) -> Result<Vec<&'a [u8]>, PretrainError> {
+    let a = rec.obs(key)?;
+    let [h, w] = tcn.config().image;
+    let dims: Vec<usize> = a.shape.iter().map(|&d| d as usize).collect();
+    if a.dtype != DType::U8 || dims.len() != 4 || dims[1..] != [h, w, 3] {
+        return Err(PretrainError::Content {
+            path: rec.path.clone(),
+            message: format!(
+                "images must be uint8 [T+1, {h}, {w}, 3] for this embedding, found {} {:?}",
+                a.dtype, a.shape
+            ),
+        });
+    }
+    let steps = rec.steps();
+    if dims[0] != steps + 1 {
+        return Err(PretrainError::Content {
+            path: rec.path.clone(),
+            message: format!("{} frames for {steps} steps; an episode of T steps has T + 1 observations", dims[0]),
+        });
+    }
+    Ok(a.data.chunks_exact(h * w * 3).collect())
+}
+
+/// The T + 1 states of a recording: every frame embedded by the frozen `tcn`, stacked
+/// ([`stack_latents`]).
+pub fn demo_states(
+    tcn: &Tcn,
+    rec: &Recording,
+    key: Option<&str>,
+    stack: usize,
+) -> Result<Vec<Vec<f32>>, PretrainError> {
+    if stack == 0 {
+        return Err(PretrainError::Config("a state stacks at least one latent".into()));
+    }
+    let mut latents = Vec::new();
+    for chunk in frames(tcn, rec, key)?.chunks(EMBED_CHUNK) {
+        latents.extend(tcn.embed(chunk)?);
+    }
+    Ok(stack_latents(&latents, stack))
+}
+
+/// An episode's T + 1 states and T normalised actions, as [`multistep_error`] reads them (from
+/// demonstrations or from the trainer's own episodes).
+pub type Trajectory<'a> = (&'a [Vec<f32>], &'a [Vec<f32>]);
+
+/// One demonstration as the agent sees it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoEpisode {
+    /// The T + 1 states ([`demo_states`]).
+    pub states: Vec<Vec<f32>>,
+    /// The T actions, normalised: `(a − c) / h`.
+    pub actions: Vec<Vec<f32>>,
+    /// The T rewards; `rewards[t]` was received on arriving in `states[t + 1]`.
+    pub rewards: Vec<f32>,
+    /// The last step ended in a terminal state.
+    pub terminated: bool,
+    /// The last step hit a time limit.
+    pub truncated: bool,
+    /// The last step reported `is_success` (the episode ended in success).
+    pub success: bool,
+}
+
+impl DemoEpisode {
+    /// States and actions, the form [`multistep_error`] reads.
+    pub fn trajectory(&self) -> Trajectory<'_> {
+        (&self.states, &self.actions)
+    }
+}
+
+/// Rows of an array with a leading time axis, as `f64` (a scalar per step is a row of one).
+fn rows(rec: &Recording, name: &str, want: usize) -> Result<Vec<Vec<f64>>, PretrainError> {
+    let a = rec.array(name)?;
+    let t = a.shape.first().copied().unwrap_or(0) as usize;
+    if t != want {
+        return Err(PretrainError::Content {
+            path: rec.path.clone(),
+            message: format!("{name} has {t} rows where {want} are expected (shape {:?})", a.shape),
+        });
+    }
+    let values = a.to_f64_vec();
+    let width = values.len().checked_div(t).unwrap_or(0);
+    Ok(values.chunks_exact(width.max(1)).take(t).map(<[f64]>::to_vec).collect())
+}
+
+/// The last entry of a per-step flag array (`is_success` may carry T or T + 1 entries).
+fn last_flag(rec: &Recording, name: &str) -> Result<bool, PretrainError> {
+    Ok(rec.array(name)?.to_f64_vec().last().is_some_and(|&v| v != 0.0))
+}
+
+/// Checks a box `low < high`, finite, of `m` dimensions; returns its centre and half-widths.
+fn action_box(low: &[f64], high: &[f64], m: usize) -> Result<(Vec<f64>, Vec<f64>), PretrainError> {
+    if low.len() != m || high.len() != m {
+        return Err(PretrainError::Bounds(format!(
+            "{} lower and {} upper bounds for {m}-dimensional recorded actions",
+            low.len(),
+            high.len()
+        )));
+    }
+    if let Some(i) = (0..m).find(|&i| !(low[i].is_finite() && high[i].is_finite() && low[i] < high[i])) {
+        return Err(PretrainError::Bounds(format!("dimension {i} has low {} and high {}", low[i], high[i])));
+    }
+    let centre = low.iter().zip(high).map(|(l, h)| (l + h) / 2.0).collect();
+    let half = low.iter().zip(high).map(|(l, h)| (h - l) / 2.0).collect();
+    Ok((centre, half))
+}
+
+/// Every recording as a [`DemoEpisode`] (same order, also episodes of no steps), actions
+/// normalised with the box `low`, `high` (env units, the env spec's action bounds).
+pub fn demo_episodes(
+    tcn: &Tcn,
+    recs: &[Recording],
+    key: Option<&str>,
+    stack: usize,
+    low: &[f64],
+    high: &[f64],
+) -> Result<Vec<DemoEpisode>, PretrainError> {
+    let mut out = Vec::with_capacity(recs.len());
+    for rec in recs {
+        let t = rec.steps();
+        let raw = rows(rec, "action", t)?;
+        let m = raw.first().map_or(low.len(), Vec::len);
+        let (centre, half) = action_box(low, high, m)?;
+        let actions = raw
+            .iter()
+            .map(|a| a.iter().zip(&centre).zip(&half).map(|((a, c), h)| ((a - c) / h) as f32).collect())
+            .collect();
+        out.push(DemoEpisode {
+            states: demo_states(tcn, rec, key, stack)?,
+            actions,
+            rewards: rec.rewards()?.into_iter().map(|r| r as f32).collect(),
+            terminated: last_flag(rec, "terminated")?,
+            truncated: last_flag(rec, "truncated")?,
+            success: last_flag(rec, "is_success")?,
+        });
+    }
+    Ok(out)
+}
+
+/// Pushes the first `successful` successful episodes into `replay` (the paper seeds with 5 of
+/// its 19 successful demonstrations, since the sparse reward is rarely met by chance); returns
+/// how many were pushed (fewer when fewer succeeded).
+pub fn seed_replay(replay: &mut Replay, episodes: &[DemoEpisode], successful: usize) -> usize {
+    let mut pushed = 0;
+    for e in episodes.iter().filter(|e| e.success).take(successful) {
+        replay.push_episode(&e.states, &e.actions, &e.rewards, e.terminated, e.truncated);
+        pushed += 1;
+    }
+    pushed
+}
+
+/// Mean of the last [`LOSS_WINDOW`] values.
+fn tail_mean(values: &[f32]) -> Option<f32> {
+    let tail = &values[values.len().saturating_sub(LOSS_WINDOW)..];
+    (!tail.is_empty()).then(|| tail.iter().sum::<f32>() / tail.len() as f32)
+}
+
+/// Trains Ψ for `updates` Adam steps on Eq. 5 over uniformly drawn transitions
+/// `(z_t, a_t, newest latent of z_{t+1})` of `episodes`; returns the mean loss of the last 100
+/// steps.
+pub fn train_dynamics(
+    psi: &mut Dynamics,
+    episodes: &[DemoEpisode],
+    updates: usize,
+    batch: usize,
+    seed: u64,
+    mut progress: impl FnMut(usize, f32),
+) -> Result<Option<f32>, PretrainError> {
+    let cfg = psi.config().clone();
+    let (s, m, l) = (cfg.state(), cfg.action, cfg.latent);
+    let (mut z, mut a, mut target) = (Vec::new(), Vec::new(), Vec::new());
+    for e in episodes {
+        for (t, action) in e.actions.iter().enumerate() {
+            if e.states[t].len() != s || action.len() != m {
+                return Err(PretrainError::Config(format!(
+                    "Ψ reads states of {s} and actions of {m}, the demonstrations have {} and {}",
+                    e.states[t].len(),
+                    action.len()
+                )));
+            }
+            z.extend_from_slice(&e.states[t]);
+            a.extend_from_slice(action);
+            target.extend_from_slice(&e.states[t + 1][s - l..]);
+        }
+    }
+    let n = a.len() / m.max(1);
+    if n == 0 {
+        if updates == 0 {
+            return Ok(None);
+        }
+        return Err(PretrainError::Config("the demonstrations hold no transition to train Ψ on".into()));
+    }
+    if batch == 0 {
+        return Err(PretrainError::Config("the Ψ batch must hold at least one transition".into()));
+    }
+    let dev = psi.params().device().clone();
+    let (z, a, target) = (
+        Tensor::from_vec(z, (n, s), &dev)?,
+        Tensor::from_vec(a, (n, m), &dev)?,
+        Tensor::from_vec(target, (n, l), &dev)?,
+    );
+    let mut r = rng(seed);
+    let mut losses = Vec::with_capacity(updates);
+    for k in 0..updates {
+        let idx: Vec<u32> = (0..batch).map(|_| r.random_range(0..n as u32)).collect();
+        let idx = Tensor::new(idx, &dev)?;
+        let loss = psi.update(&z.index_select(&idx, 0)?, &a.index_select(&idx, 0)?, &target.index_select(&idx, 0)?)?;
+        progress(k, loss);
+        losses.push(loss);
+    }
+    Ok(tail_mean(&losses))
+}
+
+/// ‖x − y‖ of the last `l` entries of each.
+fn newest_distance(x: &[f32], y: &[f32], l: usize) -> f64 {
+    x[x.len() - l..].iter().zip(&y[y.len() - l..]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt()
+}
+
+/// Ψ's multi-step latent error: from every start t of every episode (states `[T+1]`, actions
+/// `[T]`, normalised), unroll Ψ with the recorded actions and report, per k = 1..`k`, the mean
+/// ‖ẑ_{t+k} − z_{t+k}‖ of the newest latent over all starts with t + k ≤ T. The vector stops
+/// early where no episode is long enough.
+pub fn multistep_error(psi: &Dynamics, episodes: &[Trajectory<'_>], k: usize) -> candle_core::Result<Vec<f64>> {
+    let cfg = psi.config();
+    let (s, m, l) = (cfg.state(), cfg.action, cfg.latent);
+    for (states, actions) in episodes {
+        if states.len() != actions.len() + 1 {
+            candle_core::bail!(
+                "an episode of {} actions needs {} states, has {}",
+                actions.len(),
+                actions.len() + 1,
+                states.len()
+            );
+        }
+        if states.iter().any(|z| z.len() != s) || actions.iter().any(|a| a.len() != m) {
+            candle_core::bail!("Ψ reads states of {s} and actions of {m}; the episodes hold others");
+        }
+    }
+    let dev = psi.params().device().clone();
+    // (episode, start) and the predicted state ẑ_{t+j} of each start, unrolled in lockstep.
+    let mut starts: Vec<(usize, usize)> =
+        episodes.iter().enumerate().flat_map(|(e, (_, a))| (0..a.len()).map(move |t| (e, t))).collect();
+    let mut current: Vec<f32> = starts.iter().flat_map(|&(e, t)| episodes[e].0[t].iter().copied()).collect();
+    let mut out = Vec::with_capacity(k);
+    for j in 1..=k {
+        let keep: Vec<bool> = starts.iter().map(|&(e, t)| t + j <= episodes[e].1.len()).collect();
+        current =
+            current.chunks_exact(s).zip(&keep).filter(|(_, &kept)| kept).flat_map(|(z, _)| z.iter().copied()).collect();
+        starts = starts.into_iter().zip(&keep).filter(|(_, &kept)| kept).map(|(x, _)| x).collect();
+        if starts.is_empty() {
+            break;
+        }
+        let mut next = Vec::with_capacity(current.len());
+        for (rows, zs) in starts.chunks(PREDICT_CHUNK).zip(current.chunks(PREDICT_CHUNK * s)) {
+            let a: Vec<f32> = rows.iter().flat_map(|&(e, t)| episodes[e].1[t + j - 1].iter().copied()).collect();
+            let z = Tensor::from_slice(zs, (rows.len(), s), &dev)?;
+            let a = Tensor::from_vec(a, (rows.len(), m), &dev)?;
+            next.extend(psi.next_state_frozen(&z, &a)?.flatten_all()?.to_vec1::<f32>()?);
+        }
+        current = next;
+        let total: f64 = starts
+            .iter()
+            .zip(current.chunks_exact(s))
+            .map(|(&(e, t), z)| newest_distance(z, &episodes[e].0[t + j], l))
+            .sum();
+        out.push(total / starts.len() as f64);
+    }
+    Ok(out)
+}
+
+/// The error of predicting "no change" (ẑ_{t+k} = z_t), measured as [`multistep_error`] is:
+/// the baseline a useful Ψ beats. `latent` is the size of one latent.
+pub fn still_error(episodes: &[Trajectory<'_>], latent: usize, k: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(k);
+    for j in 1..=k {
+        let (mut total, mut n) = (0.0, 0usize);
+        for (states, _) in episodes {
+            for t in 0..states.len().saturating_sub(j) {
+                total += newest_distance(&states[t], &states[t + j], latent);
+                n += 1;
+            }
+        }
+        if n == 0 {
+            break;
+        }
+        out.push(total / n as f64);
+    }
+    out
+}
+
+/// Pretrains from demonstrations: E, D for `tcn_updates` steps on Eqs. 1–2, then, E frozen,
+/// every frame embedded and Ψ trained for `psi_updates` steps on Eq. 5; reports Ψ's multi-step
+/// error on the demonstrations. `action_low`, `action_high` are the env's action bounds.
+/// `progress` sees every update's loss.
+pub fn pretrain(
+    recs: &[Recording],
+    cfg: &PretrainConfig,
+    action_low: &[f64],
+    action_high: &[f64],
+    mut progress: impl FnMut(Stage, usize, f32),
+) -> Result<Pretrained, PretrainError> {
+    if cfg.stack == 0 {
+        return Err(PretrainError::Config("a state stacks at least one latent".into()));
+    }
+    let spec_sha256 = spec_of(recs)?;
+    let key = cfg.image_key.as_deref();
+    let demos = Demonstrations::from_recordings(recs, key)?;
+    let mut cfg = cfg.clone();
+    cfg.embedding.image = demos.size();
+    let mut tcn = Tcn::new(cfg.embedding.clone(), cfg.seed, &Device::Cpu)?;
+    let (mut ae, mut contr) = (Vec::with_capacity(cfg.tcn_updates), Vec::with_capacity(cfg.tcn_updates));
+    embedding::train(&mut tcn, &demos, cfg.tcn_updates, cfg.tcn_batch, cfg.seed + 1, |k, l| {
+        ae.push(l.ae);
+        contr.push(l.contr);
+        progress(Stage::Tcn, k, l.ae + l.contr);
+    })?;
+    drop(demos);
+
+    let episodes = demo_episodes(&tcn, recs, key, cfg.stack, action_low, action_high)?;
+    let m = action_low.len();
+    let latent = tcn.config().latent;
+    let mut psi = Dynamics::new(DynamicsConfig::paper(latent, cfg.stack, m), cfg.seed + 2, &Device::Cpu)?;
+    let psi_loss = train_dynamics(&mut psi, &episodes, cfg.psi_updates, cfg.psi_batch, cfg.seed + 3, |k, l| {
+        progress(Stage::Psi, k, l)
+    })?;
+    let trajectories: Vec<_> = episodes.iter().map(DemoEpisode::trajectory).collect();
+    let losses = Losses {
+        tcn_ae: tail_mean(&ae),
+        tcn_contr: tail_mean(&contr),
+        psi: psi_loss,
+        psi_multistep: multistep_error(&psi, &trajectories, cfg.horizon)?,
+        still_multistep: still_error(&trajectories, latent, cfg.horizon),
+    };
+    Ok(Pretrained {
+        tcn,
+        psi,
+        cfg,
+        spec_sha256,
+        action_low: action_low.to_vec(),
+        action_high: action_high.to_vec(),
+        losses,
+    })
+}

@@ -1,0 +1,83 @@
+//! `agent experiment` end to end: it starts its own env servers, runs methods × seeds two at a
+//! time, resumes by skipping finished runs, and reports (PNG + Table I).
+
+mod common;
+
+use std::process::Command;
+
+use common::*;
+
+fn experiment(file: &std::path::Path, resume: bool) -> std::process::Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_agent"));
+    cmd.arg("experiment").arg(file).current_dir(repo());
+    if resume {
+        cmd.arg("--resume");
+    }
+    cmd.output().unwrap()
+}
+
+#[test]
+fn an_experiment_runs_every_method_and_seed_on_its_own_servers_and_reports() {
+    let tmp = std::env::temp_dir().join(format!("rlenv-exp-{}", agent::env::random_hex(6)));
+    std::fs::create_dir_all(&tmp).unwrap();
+    let out = tmp.join("out");
+    let (k0, k1) = (unique_key("exp0"), unique_key("exp1"));
+    let config = format!(
+        r#"
+out = "{out}"
+seeds = [0, 1]
+envs = ["{k0}", "{k1}"]
+[server]
+command = ["{python}", "-m", "envserver", "serve", "py_envs/Mock-v0"]
+ports = [{p0}, {p1}]
+[train]
+episodes = 3
+iterations = 10
+batch = 8
+obs-key = "vec"
+[methods.ou]
+explore = "ou"
+[methods.trajopt-h2]
+explore = "trajopt"
+horizon = 2
+"#,
+        out = out.display(),
+        python = python().display(),
+        p0 = free_port(),
+        p1 = free_port(),
+    );
+    let file = tmp.join("exp.toml");
+    std::fs::write(&file, config).unwrap();
+    let first = experiment(&file, false);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let stdout = String::from_utf8_lossy(&first.stdout);
+    for method in ["ou", "trajopt-h2"] {
+        for seed in [0, 1] {
+            let dir = out.join(method).join(format!("seed{seed}"));
+            let rows: Vec<agent::train::EpisodeMetrics> =
+                csv::Reader::from_path(dir.join("metrics.csv")).unwrap().deserialize().map(Result::unwrap).collect();
+            assert_eq!(rows.iter().map(|r| r.episode).collect::<Vec<_>>(), vec![0, 1, 2], "{method} seed {seed}");
+            let run: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap();
+            assert_eq!(run["seed"], seed, "the run got its seed");
+            assert_eq!(run["explore"], if method == "ou" { "ou" } else { "trajopt" });
+            assert_eq!(run["iterations"], 10, "shared [train] flags reach every run");
+            assert!(stdout.contains(&format!("{method} seed {seed}: done")), "{stdout}");
+        }
+    }
+    // Different seeds give different runs.
+    let returns = |seed: u64| std::fs::read_to_string(out.join("ou").join(format!("seed{seed}/metrics.csv"))).unwrap();
+    assert_ne!(returns(0), returns(1));
+    let png = std::fs::read(out.join("curves.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let table = std::fs::read_to_string(out.join("success.md")).unwrap();
+    assert!(table.contains("| ou ") && table.contains("| trajopt-h2 "), "{table}");
+    assert_eq!(std::fs::read_to_string(out.join("sessions.jsonl")).unwrap().lines().count(), 1);
+
+    let again = experiment(&file, false);
+    assert!(!again.status.success(), "a second start without --resume is refused");
+    let resumed = experiment(&file, true);
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    assert_eq!(String::from_utf8_lossy(&resumed.stdout).matches(": skipped").count(), 4);
+    std::fs::remove_dir_all(tmp).unwrap();
+}
