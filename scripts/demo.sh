@@ -22,7 +22,7 @@ fi
 
 if [ ! -f "$PRE/meta.json" ]; then
   echo "== 2/3 pretraining the embedding (Eqs. 1-2) and Ψ (Eq. 5) from the demonstrations' pixels"
-  $AGENT pretrain --demos "$DEMOS" --out "$PRE" --tcn-updates 400 --psi-updates 1500
+  $AGENT pretrain --demos "$DEMOS" --out "$PRE" --tcn-updates 250 --psi-updates 1500
 else
   echo "== 2/3 pretrained networks: reusing $PRE"
 fi

@@ -95,3 +95,51 @@ fn flags_of(cmd: &clap::Command, path: &Path, command: &str) -> Result<Vec<Strin
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::{Cli, Command};
+
+    fn file(text: &str) -> std::path::PathBuf {
+        let p = std::env::temp_dir().join(format!("agent-config-{}.toml", agent::env::random_hex(6)));
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    fn train(argv: &[&str]) -> crate::train_cmd::TrainArgs {
+        let argv = expand(argv.iter().map(|s| s.to_string()).collect()).unwrap();
+        match Cli::try_parse_from(argv).unwrap().command {
+            Command::Train(a) => *a,
+            _ => panic!("not a train command"),
+        }
+    }
+
+    #[test]
+    fn flags_come_from_the_file_and_the_command_line_wins() {
+        let p = file("explore = \"trajopt\"\nhorizon = 5\nconstrained = false\nobs_key = \"vec\"\nconnect = [\"tcp/a:1\", \"tcp/b:2\"]\nresume = true\n");
+        let path = p.to_str().unwrap();
+        let a = train(&["agent", "train", "--config", path]);
+        assert_eq!(a.explore, agent::explore::ExploreKind::Trajopt);
+        assert_eq!((a.horizon, a.constrained, a.resume), (5, false, true));
+        assert_eq!(a.obs_key.as_deref(), Some("vec"));
+        assert_eq!(a.conn.connect, ["tcp/a:1", "tcp/b:2"]);
+        let a = train(&["agent", "train", "--horizon", "7", &format!("--config={path}"), "--constrained", "true"]);
+        assert_eq!((a.horizon, a.constrained), (7, true), "the command line wins, before or after --config");
+        assert_eq!(a.episodes, 10, "flags the file leaves out keep their defaults");
+        std::fs::remove_file(p).unwrap();
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_toml_are_refused_with_the_file_named() {
+        let p = file("horizn = 3\n");
+        let e = expand(vec!["agent".into(), "train".into(), "--config".into(), p.display().to_string()]).unwrap_err();
+        assert!(e.to_string().contains("`horizn` is not a flag of `agent train`"), "{e}");
+        std::fs::write(&p, "horizon = = 3").unwrap();
+        let e = expand(vec!["agent".into(), "train".into(), "--config".into(), p.display().to_string()]).unwrap_err();
+        assert!(e.to_string().starts_with(&format!("config file {}", p.display())), "{e}");
+        std::fs::remove_file(p).unwrap();
+    }
+}
