@@ -55,7 +55,30 @@ enum Command {
     /// Run a trained policy deterministically and print its returns and success rate.
     Eval(train_cmd::EvalArgs),
     /// Every method × seed of an experiment file, in parallel over its env keys; then the plot
-    /// and the success table (see the experiment module's docs for the file's format).
+    /// and the success table.
+    ///
+    /// Each run is an `agent train` process in OUT/<method>/seed<k>/ (its log in log.txt), one
+    /// run per env key at a time. The file (TOML):
+    ///
+    ///   out = "results/baxter/table1"
+    ///   seeds = [0, 1, 2, 3, 4]
+    ///   envs = ["rlenv/twin-0", "rlenv/twin-1"]     # one run at a time on each
+    ///   [server]                                     # optional: start one server per key,
+    ///   command = [".venv/bin/python", "-m", "envserver", "serve", "py_envs/BaxterInsertionTwin-v0"]
+    ///   base_port = 7600                             # key i on tcp/127.0.0.1:(base_port + i)
+    ///   [train]                                      # `agent train` flags for every method
+    ///   episodes = 300
+    ///   critic = "v"
+    ///   [methods.ou]                                 # each method's own flags
+    ///   explore = "ou"
+    ///   [methods.trajopt-h3]
+    ///   explore = "trajopt"
+    ///   horizon = 3
+    ///
+    /// Without [server], give `connect = ["tcp/..."]` for servers you started. OUT gets a copy
+    /// of the file (experiment.toml), one line per session in sessions.jsonl (command, commit,
+    /// wall time), curves.png and success.md.
+    #[command(verbatim_doc_comment)]
     Experiment {
         /// The experiment file (TOML).
         file: PathBuf,
