@@ -140,11 +140,12 @@ impl ExperimentConfig {
         Ok(cfg)
     }
 
-    /// Every run, methods in file order, then seeds.
+    /// Every run: seed by seed, each seed's methods in file order, so an experiment stopped
+    /// part way has every method at the seeds it reached.
     pub fn runs(&self) -> Vec<RunSpec> {
         let mut out = Vec::new();
-        for (method, table) in &self.methods {
-            for &seed in &self.seeds {
+        for &seed in &self.seeds {
+            for (method, table) in &self.methods {
                 let mut flags = self.train.clone();
                 flags.extend(table.clone());
                 let episodes = flags.get("episodes").and_then(toml::Value::as_integer).unwrap_or(10) as u64;
@@ -399,5 +400,45 @@ fn run_one(r: &RunSpec, bin: &Path, key: &str, connect: &[String], resume: bool)
         Ok(s) if s.success() => outcome("done".into()),
         Ok(s) => outcome(format!("failed ({s})")),
         Err(e) => outcome(format!("failed ({e})")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(text: &str) -> Result<ExperimentConfig, ExperimentError> {
+        let p = std::env::temp_dir().join(format!("exp-{}.toml", crate::env::random_hex(6)));
+        std::fs::write(&p, text).unwrap();
+        let c = ExperimentConfig::load(&p);
+        std::fs::remove_file(p).unwrap();
+        c
+    }
+
+    #[test]
+    fn runs_go_seed_by_seed_with_method_flags_over_shared_ones() {
+        let c = config(
+            "out = \"o\"\nseeds = [3, 1]\n[train]\nepisodes = 7\nhorizon = 1\n[methods.b]\nhorizon = 5\n[methods.a]\nexplore = \"ou\"\n",
+        )
+        .unwrap();
+        let runs = c.runs();
+        let order: Vec<(String, u64)> = runs.iter().map(|r| (r.method.clone(), r.seed)).collect();
+        assert_eq!(order, [("b".into(), 3), ("a".into(), 3), ("b".into(), 1), ("a".into(), 1)]);
+        assert_eq!(runs[0].flags["horizon"].as_integer(), Some(5), "a method's flag wins");
+        assert_eq!(runs[1].flags["horizon"].as_integer(), Some(1));
+        assert_eq!((runs[0].episodes, runs[0].dir.clone()), (7, PathBuf::from("o/b/seed3")));
+        assert_eq!(c.envs, ["rlenv/mock"]);
+    }
+
+    #[test]
+    fn flags_the_experiment_sets_itself_and_bad_names_are_refused() {
+        let e = config("out = \"o\"\nseeds = [0]\n[methods.a]\nseed = 3\n").unwrap_err().to_string();
+        assert!(e.contains("[a] sets `seed`"), "{e}");
+        let e = config("out = \"o\"\nseeds = [0]\n[methods.\"a/b\"]\n").unwrap_err().to_string();
+        assert!(e.contains("plain directory name"), "{e}");
+        let e = config("out = \"o\"\nseeds = []\n[methods.a]\n").unwrap_err().to_string();
+        assert!(e.contains("at least one seed"), "{e}");
+        let e = config("out = \"o\"\nseed = [0]\n[methods.a]\n").unwrap_err().to_string();
+        assert!(e.contains("unknown field `seed`"), "{e}");
     }
 }
