@@ -301,13 +301,18 @@ pub fn train(a: TrainArgs) -> Result<(), String> {
         }
         bar.set_message(format!("explore {:.2} eval {:.2}", m.explore_return, m.eval_return));
         bar.inc(1);
-        bar.println(format!(
+        let line = format!(
             "episode {}: exploration return {:.3}, evaluation return {:.3}{}",
             m.episode,
             m.explore_return,
             m.eval_return,
             if m.termination.is_empty() { String::new() } else { format!(" ({})", m.termination) }
-        ));
+        );
+        // A hidden bar (output to a file, as in experiments) drops println; logs still want the line.
+        match bar.is_hidden() {
+            true => println!("{line}"),
+            false => bar.println(line),
+        }
     }
     bar.finish_and_clear();
     println!("metrics: {}", csv_path.display());
