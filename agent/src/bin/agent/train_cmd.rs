@@ -5,12 +5,14 @@ use std::path::{Path, PathBuf};
 
 use agent::env::ZenohEnv;
 use agent::train::{EpisodeMetrics, Trainer};
-use clap::Args;
+use clap::{Args, Parser};
 
 use crate::Conn;
 
-/// `agent train`'s flags (also the keys of its `--config` file).
+/// `agent train`'s flags (also the keys of its `--config` file). A flag missing from a stored
+/// `run.json` (one added since the run began) reads as its default.
 #[derive(Args, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct TrainArgs {
     #[command(flatten)]
     #[serde(skip)]
@@ -18,6 +20,13 @@ pub struct TrainArgs {
     /// Exploration strategy.
     #[arg(long, value_enum, default_value = "ou")]
     pub explore: agent::explore::ExploreKind,
+    /// Noise scale σ of OU or Gaussian exploration, in normalised action units (paper: 0.5, tuned on
+    /// cheetah).
+    #[arg(long, default_value_t = 0.5)]
+    pub sigma: f64,
+    /// Mean reversion θ of OU exploration (paper: 0.15).
+    #[arg(long, default_value_t = 0.15)]
+    pub theta: f64,
     /// Trajectory optimisation respects the env's joint and Cartesian boxes (SCP) or only the
     /// action box (the paper's L-BFGS).
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
@@ -98,6 +107,15 @@ const RUN: &str = "run.json";
 /// Flags that may differ between a run and its resumption.
 const FREE: [&str; 3] = ["episodes", "out", "checkpoint_every"];
 
+impl Default for TrainArgs {
+    fn default() -> Self {
+        match crate::Cli::try_parse_from(["agent", "train"]).expect("defaults parse").command {
+            crate::Command::Train(a) => *a,
+            _ => unreachable!("parsed a train command"),
+        }
+    }
+}
+
 fn comparable(args: &TrainArgs) -> serde_json::Value {
     let mut v = serde_json::to_value(args).expect("args serialise");
     FREE.iter().for_each(|k| {
@@ -116,7 +134,12 @@ pub fn build_with(a: &TrainArgs, env: ZenohEnv, given: Option<agent::train::Enco
     use agent::explore::{ExploreConfig, TrajOptConfig};
     let spec = env.spec().clone();
     let trajopt = TrajOptConfig { objective: a.objective, ..TrajOptConfig::paper(a.horizon, a.constrained) };
-    let explore = ExploreConfig { trajopt, ..ExploreConfig::paper(a.explore, a.horizon, a.constrained) };
+    let explore = ExploreConfig {
+        trajopt,
+        sigma: a.sigma,
+        theta: a.theta,
+        ..ExploreConfig::paper(a.explore, a.horizon, a.constrained)
+    };
     let explorer = agent::explore::build(&spec, &explore, a.seed + 30).map_err(|e| e.to_string())?;
     let filter = match a.filter {
         true => Some(
@@ -240,12 +263,8 @@ pub fn train(a: TrainArgs) -> Result<(), String> {
         ));
     }
     if let (true, Ok(text)) = (a.resume, std::fs::read_to_string(&run_path)) {
-        let stored: serde_json::Value = serde_json::from_str(&text).map_err(|e| csv_err(&run_path, e))?;
-        let mut stored_cmp = stored.clone();
-        FREE.iter().for_each(|k| {
-            stored_cmp.as_object_mut().map(|o| o.remove(*k));
-        });
-        if stored_cmp != comparable(&a) {
+        let stored: TrainArgs = serde_json::from_str(&text).map_err(|e| csv_err(&run_path, e))?;
+        if comparable(&stored) != comparable(&a) {
             return Err(format!(
                 "--resume: the flags differ from the run in {} ({}); resume with the same flags (only --episodes, --out and --checkpoint-every may change)",
                 out.display(),
@@ -373,4 +392,23 @@ pub fn eval(e: EvalArgs) -> Result<(), String> {
         e.episodes
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stored_run_without_newer_flags_compares_equal_to_their_defaults() {
+        let args = TrainArgs { horizon: 5, ..TrainArgs::default() };
+        let mut stored = serde_json::to_value(&args).unwrap();
+        stored.as_object_mut().unwrap().remove("sigma");
+        let back: TrainArgs = serde_json::from_value(stored).unwrap();
+        assert_eq!((back.sigma, back.horizon), (0.5, 5));
+        assert_eq!(comparable(&back), comparable(&args));
+        let other = TrainArgs { sigma: 0.2, ..args.clone() };
+        assert_ne!(comparable(&other), comparable(&args), "a changed flag is a different run");
+        let longer = TrainArgs { episodes: 900, ..args.clone() };
+        assert_eq!(comparable(&longer), comparable(&args), "--episodes may grow on resume");
+    }
 }
