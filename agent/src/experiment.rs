@@ -257,7 +257,8 @@ fn wait_serving(log: &Path, child: &mut Child, key: &str) -> Result<(), Experime
 /// Runs every unfinished run with `agent_bin train`, one per env key at a time; shows progress
 /// and returns each run's outcome (an error lists the failed runs' logs).
 /// `file` (the config) is copied into `OUT/experiment.toml`, and `OUT/sessions.jsonl` gains a
-/// line per session: the command, the commit, the start time and the wall time.
+/// `start` line (command, commit, start time) when a session begins, so a session that is killed
+/// is still on record, and an `end` line (wall time, each run's outcome) when it finishes.
 pub fn run(
     cfg: &ExperimentConfig,
     agent_bin: &Path,
@@ -279,6 +280,17 @@ pub fn run(
     std::fs::copy(file, &copy).map_err(|e| io(e, &copy))?;
     let session_start = Instant::now();
     let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let log = cfg.out.join("sessions.jsonl");
+    let record = |line: serde_json::Value| -> Result<(), ExperimentError> {
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&log).map_err(|e| io(e, &log))?;
+        std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes()).map_err(|e| io(e, &log))
+    };
+    record(serde_json::json!({
+        "event": "start",
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "commit": commit(),
+        "started_unix": started,
+    }))?;
     let (_servers, endpoints) = start_servers(cfg, &cfg.out)?;
     let queue = Arc::new(Mutex::new(runs.iter().cloned().collect::<VecDeque<_>>()));
     let outcomes = Arc::new(Mutex::new(Vec::new()));
@@ -331,16 +343,12 @@ pub fn run(
     all.set_position(runs.iter().map(|r| r.episodes_done().min(r.episodes)).sum());
     all.finish();
     let outcomes = Arc::try_unwrap(outcomes).expect("workers joined").into_inner().expect("outcomes");
-    let session = serde_json::json!({
-        "command": std::env::args().collect::<Vec<_>>().join(" "),
-        "commit": commit(),
+    record(serde_json::json!({
+        "event": "end",
         "started_unix": started,
         "wall_time_s": session_start.elapsed().as_secs_f64(),
         "runs": outcomes,
-    });
-    let log = cfg.out.join("sessions.jsonl");
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&log).map_err(|e| io(e, &log))?;
-    std::io::Write::write_all(&mut f, format!("{session}\n").as_bytes()).map_err(|e| io(e, &log))?;
+    }))?;
     let failed: Vec<String> = outcomes
         .iter()
         .filter(|o| o.status.starts_with("failed"))

@@ -72,7 +72,10 @@ horizon = 2
     assert_eq!(&png[1..4], b"PNG");
     let table = std::fs::read_to_string(out.join("success.md")).unwrap();
     assert!(table.contains("| ou ") && table.contains("| trajopt-h2 "), "{table}");
-    assert_eq!(std::fs::read_to_string(out.join("sessions.jsonl")).unwrap().lines().count(), 1);
+    let sessions = std::fs::read_to_string(out.join("sessions.jsonl")).unwrap();
+    let events: Vec<serde_json::Value> = sessions.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(events.iter().map(|e| e["event"].as_str().unwrap()).collect::<Vec<_>>(), ["start", "end"]);
+    assert_eq!(events[1]["runs"].as_array().unwrap().len(), 4);
 
     let again = experiment(&file, false);
     assert!(!again.status.success(), "a second start without --resume is refused");
