@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Issue 7, cheetah from pixels, step 1: demonstrations as the paper made them. Train DDPG (OU,
+# Q critic) on cheetah's *state* while the env server records every episode (exploration and
+# evaluation alike), keep 50 representative complete episodes (evenly spaced ranks of return),
+# and pretrain the embedding (3 stacked latents) and Ψ on their pixels. Resumable: rerun to go on.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+AGENT=target/release/agent
+OUT=runs/cheetah
+EPISODES=${EPISODES:-40}
+PORT=${PORT:-7620}
+mkdir -p "$OUT"
+if [ ! -f "$OUT/state-ddpg/checkpoint/trainer.json" ] || ! grep -q "^$((EPISODES - 1))," "$OUT/state-ddpg/metrics.csv"; then
+  .venv/bin/python -m envserver serve py_envs/CheetahPixels-v0 --key rlenv/cheetah-state \
+    --listen "tcp/127.0.0.1:$PORT" --record "$OUT/recordings" > "$OUT/server.log" 2>&1 &
+  SERVER=$!
+  trap 'kill $SERVER 2>/dev/null || true; wait $SERVER 2>/dev/null || true' EXIT
+  $AGENT train --env rlenv/cheetah-state --connect "tcp/127.0.0.1:$PORT" --connect-timeout 60 \
+    --obs-key state --explore ou --critic q --episodes "$EPISODES" --iterations 1000 \
+    --checkpoint-every 5 --out "$OUT/state-ddpg" --resume
+  kill $SERVER; wait $SERVER 2>/dev/null || true
+  trap - EXIT
+fi
+rm -rf "$OUT/demos"
+.venv/bin/python -m py_envs.demos --from "$OUT/recordings" --out "$OUT/demos" --count 50 --min-steps 420
+$AGENT pretrain --demos "$OUT/demos" --out "$OUT/pretrained" --image-key pixels --stack 3 \
+  --tcn-updates 3000 --psi-updates 5000 --force
