@@ -59,6 +59,7 @@ fn demonstrations_pretraining_and_constrained_trajopt_training_run_end_to_end_on
         // Rewards: −1 once at a workspace exit, else the dense insertion reward in [0, 1].
         assert!((-1.0..=20.0).contains(&r.explore_return) && (-1.0..=20.0).contains(&r.eval_return), "{r:?}");
         assert!(["success", "time_limit", "workspace"].contains(&r.termination.as_str()), "{r:?}");
+        assert_eq!(r.violation.is_empty(), r.termination != "workspace", "the env says why at a workspace exit");
         assert!(r.psi_error.is_finite() && r.psi_error > 0.0 && r.psi_loss > 0.0, "{r:?}");
         assert!(r.time_env > 0.0 && r.time_embed > 0.0 && r.time_plan > 0.0 && r.time_learn > 0.0, "{r:?}");
         assert!(r.wall_time >= r.time_env + r.time_embed + r.time_plan + r.time_learn, "{r:?}");

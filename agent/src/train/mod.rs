@@ -107,6 +107,10 @@ pub struct EpisodeMetrics {
     pub time_eval: f64,
     /// Seconds since the run began (summed over resumed sessions).
     pub wall_time: f64,
+    /// The env's `info.violation` when the exploration episode ended at the workspace boundary
+    /// (which rule, and where); empty otherwise.
+    #[serde(default)]
+    pub violation: String,
 }
 
 /// Counters that continue across checkpoints.
@@ -275,6 +279,7 @@ impl Trainer {
         self.progress.env_steps += episode.len() as u64;
         m.explore_success = last.is_success();
         m.termination = last.termination().unwrap_or("").to_owned();
+        m.violation = last.info.get("violation").and_then(Value::as_str).unwrap_or("").to_owned();
         self.progress.workspace_exits += (m.termination == "workspace") as u64;
         let t = Instant::now();
         m.psi_loss = self.learn()?;
