@@ -108,7 +108,8 @@ pub struct ScpConfig {
     pub trust_min: f64,
     /// Largest Δ.
     pub trust_max: f64,
-    /// Cost per unit of Cartesian slack (metres), relative to the objective's gradient scale.
+    /// Cost per unit of Cartesian slack (metres), in units of the objective's largest gain per
+    /// unit of joint motion in this iteration (at least 1).
     pub slack_penalty: f64,
     /// Accept a step when true gain / predicted gain exceeds this.
     pub accept_ratio: f64,
@@ -222,6 +223,12 @@ impl Scp {
             }
         }
         if self.has_ee {
+            // An ℓ1 penalty keeps the box only while it outweighs what leaving pays: scale it with
+            // the objective's steepest gain per unit of joint motion (a trained critic's gradients
+            // are large), so slack is used only where the box cannot be reached at all.
+            // Dividing the gains instead of multiplying the penalty keeps the LP well scaled.
+            let steepest = q[..n * s].iter().fold(1.0f64, |m, c| m.max(c.abs()));
+            q[..n * s].iter_mut().for_each(|c| *c /= steepest);
             q[n * s..].iter_mut().for_each(|c| *c = self.cfg.slack_penalty);
         }
         let mut values = self.a_pattern.nzval.clone();
@@ -475,5 +482,34 @@ mod tests {
         let x: f64 = limits.targets(&out.plan).chunks_exact(2).map(|q| q[0] + q[1]).fold(f64::MIN, f64::max);
         assert!(x <= 0.15 + 1e-9 && x > 0.149, "the box binds: max x {x}, plan {:?}", out.plan);
         assert!((out.value - 1.5).abs() < 1e-3, "value {}", out.value);
+    }
+
+    #[test]
+    fn a_steep_objective_does_not_buy_its_way_out_of_the_box() {
+        // A trained critic's gradients are large: 1e5 per normalised unit here, against the slack
+        // cost of 1e3 per metre. The box must still hold, from a feasible start and from π's
+        // infeasible plan alike (training found plans 2 cm below the twin's box before this test).
+        let arm = || EeLimit {
+            lower: [-1.0, -1.0, -1.0],
+            upper: [0.15, 1.0, 1.0],
+            fk: Box::new(|q: &[f64]| ([q[0] + q[1], q[1], 0.0], vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0])),
+        };
+        // The twin lets the measured hand settle up to 1 cm outside the box without ending the
+        // episode, so plans also start from outside (x = 0.16 > 0.15).
+        for (q0, start) in [(0.0, [0.0f32; 6]), (0.0, [1.0; 6]), (0.16, [1.0; 6]), (0.16, [0.0; 6])] {
+            let limits = Limits {
+                q0: vec![q0, 0.0],
+                center: vec![0.0, 0.0],
+                half: vec![0.1, 0.1],
+                joint_lower: vec![-5.0; 2],
+                joint_upper: vec![5.0; 2],
+                ee: Some(arm()),
+            };
+            let mut scp = Scp::new(2, 3, true, ScpConfig::default());
+            let out = scp.maximise(&mut linear(vec![1e5; 6]), &start, &limits).unwrap();
+            assert!(limits.violation(&out.plan) <= 1e-9, "q0 {q0}, from {start:?}: plan {:?} leaves the box", out.plan);
+            let best = (0.15 - q0) / 0.1 * 1e5; // Σa ≤ (0.15 − q0) / 0.1
+            assert!((out.value - best).abs() < 1.5e3, "q0 {q0}, from {start:?}: value {} of {best}", out.value);
+        }
     }
 }
