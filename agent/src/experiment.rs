@@ -134,6 +134,15 @@ impl ExperimentConfig {
                 )));
             }
         }
+        for (name, table) in
+            std::iter::once(("train", &cfg.train)).chain(cfg.methods.iter().map(|(k, v)| (k.as_str(), v)))
+        {
+            if let Some((k, _)) = table.iter().find(|(_, v)| v.is_table()) {
+                return Err(err(format!(
+                    "[{name}] holds a table `{k}`: flags are plain values (a dot in a method name makes a nested table; quote the name)"
+                )));
+            }
+        }
         if let Some(bad) = cfg.methods.keys().find(|m| m.is_empty() || m.contains(['/', '\\', ' '])) {
             return Err(err(format!("method name {bad:?} must be a plain directory name")));
         }
@@ -276,6 +285,7 @@ pub fn run(
         }
     }
     std::fs::create_dir_all(&cfg.out).map_err(|e| io(e, &cfg.out))?;
+    let commit = commit(); // before the copy below touches a tracked file
     let copy = cfg.out.join("experiment.toml");
     std::fs::copy(file, &copy).map_err(|e| io(e, &copy))?;
     let session_start = Instant::now();
@@ -288,7 +298,7 @@ pub fn run(
     record(serde_json::json!({
         "event": "start",
         "command": std::env::args().collect::<Vec<_>>().join(" "),
-        "commit": commit(),
+        "commit": commit,
         "started_unix": started,
     }))?;
     let (_servers, endpoints) = start_servers(cfg, &cfg.out)?;
@@ -444,6 +454,8 @@ mod tests {
         assert!(e.contains("[a] sets `seed`"), "{e}");
         let e = config("out = \"o\"\nseeds = [0]\n[methods.\"a/b\"]\n").unwrap_err().to_string();
         assert!(e.contains("plain directory name"), "{e}");
+        let e = config("out = \"o\"\nseeds = [0]\n[methods.a0.2]\nhorizon = 1\n").unwrap_err().to_string();
+        assert!(e.contains("[a0] holds a table `2`"), "{e}");
         let e = config("out = \"o\"\nseeds = []\n[methods.a]\n").unwrap_err().to_string();
         assert!(e.contains("at least one seed"), "{e}");
         let e = config("out = \"o\"\nseed = [0]\n[methods.a]\n").unwrap_err().to_string();
