@@ -207,6 +207,30 @@ pub struct RunOutcome {
     pub seconds: f64,
 }
 
+/// Children that end with the experiment, however it ends: a killed experiment must not leave
+/// servers holding its ports or runs writing into its directory (`--resume` continues them).
+trait DieWithParent {
+    fn die_with_parent(&mut self) -> &mut Self;
+}
+
+impl DieWithParent for Command {
+    #[cfg(target_os = "linux")]
+    fn die_with_parent(&mut self) -> &mut Self {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            self.pre_exec(|| match libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) {
+                0 => Ok(()),
+                _ => Err(std::io::Error::last_os_error()),
+            })
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    fn die_with_parent(&mut self) -> &mut Self {
+        self
+    }
+}
+
 struct Servers(Vec<Child>);
 
 impl Drop for Servers {
@@ -233,6 +257,7 @@ fn start_servers(cfg: &ExperimentConfig, logs: &Path) -> Result<(Servers, Vec<Ve
         let file = std::fs::File::create(&log).map_err(|e| ExperimentError::Io(format!("{}: {e}", log.display())))?;
         let err_file = file.try_clone().map_err(|e| ExperimentError::Io(e.to_string()))?;
         let child = Command::new(prog)
+            .die_with_parent()
             .args(args)
             .args(["--key", key, "--listen", &endpoint])
             .stdout(file)
@@ -404,6 +429,7 @@ fn run_one(r: &RunSpec, bin: &Path, key: &str, connect: &[String], resume: bool)
         std::fs::write(&flags, toml::to_string(&r.flags).map_err(std::io::Error::other)?)?;
         let log = std::fs::OpenOptions::new().create(true).append(true).open(r.dir.join("log.txt"))?;
         let mut cmd = Command::new(bin);
+        cmd.die_with_parent();
         cmd.arg("train").arg("--config").arg(&flags).args(["--env", key, "--seed", &r.seed.to_string()]);
         cmd.arg("--out").arg(&r.dir);
         connect.iter().for_each(|c| {

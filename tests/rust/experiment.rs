@@ -84,3 +84,61 @@ horizon = 2
     assert_eq!(String::from_utf8_lossy(&resumed.stdout).matches(": skipped").count(), 4);
     std::fs::remove_dir_all(tmp).unwrap();
 }
+
+/// Processes whose command line mentions `needle`.
+fn processes_with(needle: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        if let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            if cmd.contains(needle) {
+                out.push(cmd);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_killed_experiment_takes_its_servers_and_runs_with_it_and_resumes_without_gaps() {
+    let tmp = std::env::temp_dir().join(format!("rlenv-exp-kill-{}", agent::env::random_hex(6)));
+    std::fs::create_dir_all(&tmp).unwrap();
+    let out = tmp.join("out");
+    let key = unique_key("expkill");
+    let config = format!(
+        "out = \"{}\"\nseeds = [4]\nenvs = [\"{key}\"]\n[server]\ncommand = [\"{}\", \"-m\", \"envserver\", \"serve\", \"py_envs/Mock-v0\"]\nports = [{}]\n[train]\nepisodes = 40\niterations = 40\nbatch = 8\nobs-key = \"vec\"\ncheckpoint-every = 3\n[methods.ou]\nexplore = \"ou\"\n",
+        out.display(),
+        python().display(),
+        free_port()
+    );
+    let file = tmp.join("exp.toml");
+    std::fs::write(&file, config).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_agent"))
+        .arg("experiment")
+        .arg(&file)
+        .current_dir(repo())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let csv = out.join("ou/seed4/metrics.csv");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 8 {
+        assert!(start.elapsed().as_secs() < 60, "the experiment made no progress");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    assert_eq!(processes_with(&key).len(), 2, "a server and a run: {:?}", processes_with(&key));
+    child.kill().unwrap(); // SIGKILL: no destructor runs
+    child.wait().unwrap();
+    let killed = std::time::Instant::now();
+    while !processes_with(&key).is_empty() {
+        assert!(killed.elapsed().as_secs_f64() < 2.0, "left behind: {:?}", processes_with(&key));
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let resumed = experiment(&file, true);
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let rows: Vec<agent::train::EpisodeMetrics> =
+        csv::Reader::from_path(&csv).unwrap().deserialize().map(Result::unwrap).collect();
+    assert_eq!(rows.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..40).collect::<Vec<_>>());
+    std::fs::remove_dir_all(tmp).unwrap();
+}
