@@ -197,14 +197,43 @@ impl Scp {
         }
         if violation > 0.0 {
             // Out of iterations before the plan became feasible (π's plan started outside):
-            // back off toward standing still, the one plan known to be safe from a safe pose.
-            if let Some(safe) = back_off(&plan, limits) {
+            // back off toward standing still, the one plan known to be safe from a safe pose;
+            // from a pose already outside (servo error after a target on the boundary), head
+            // back in, whatever the objective says.
+            if let Some(safe) = back_off(&plan, limits).or_else(|| self.recover(limits)) {
                 plan = safe;
                 (value, _) = f(&plan)?;
                 evaluations += 1;
             }
         }
         Ok(Outcome { plan, start_value, value, iterations, evaluations })
+    }
+
+    /// A feasible plan from standing still by the LPs alone with no objective (only the slacks
+    /// cost), or `None` if the boxes cannot be reached within the iterations.
+    fn recover(&mut self, limits: &Limits) -> Option<Vec<f32>> {
+        let n = self.n;
+        let mut plan: Vec<f32> = (0..n * self.steps)
+            .map(|j| ((-limits.center[j % n] / limits.half[j % n]).clamp(-1.0, 1.0)) as f32)
+            .collect();
+        let mut violation = limits.violation(&plan);
+        let flat = vec![0.0f32; plan.len()];
+        let mut trust = self.cfg.trust_max;
+        for _ in 0..self.cfg.iterations.max(20) {
+            if violation <= 0.0 || trust < self.cfg.trust_min {
+                break;
+            }
+            let Some((step, _)) = self.solve(&plan, &flat, limits, trust) else { break };
+            let candidate: Vec<f32> =
+                plan.iter().zip(&step).map(|(&a, &d)| (a as f64 + d).clamp(-1.0, 1.0) as f32).collect();
+            let v = limits.violation(&candidate);
+            if v < violation {
+                (plan, violation) = (candidate, v);
+            } else {
+                trust /= 4.0;
+            }
+        }
+        (violation <= 0.0).then_some(plan)
     }
 
     /// One LP: the step in normalised actions and the predicted gain, or `None` if it failed.
@@ -511,5 +540,26 @@ mod tests {
             let best = (0.15 - q0) / 0.1 * 1e5; // Σa ≤ (0.15 − q0) / 0.1
             assert!((out.value - best).abs() < 1.5e3, "q0 {q0}, from {start:?}: value {} of {best}", out.value);
         }
+    }
+
+    #[test]
+    fn from_a_pose_outside_the_box_the_plan_heads_back_in_even_without_iterations() {
+        // The twin lets the hand settle just outside after a target on the boundary; standing
+        // still is then infeasible too, so backing off toward it cannot help.
+        let limits = Limits {
+            q0: vec![0.16, 0.0],
+            center: vec![0.0, 0.0],
+            half: vec![0.1, 0.1],
+            joint_lower: vec![-5.0; 2],
+            joint_upper: vec![5.0; 2],
+            ee: Some(EeLimit {
+                lower: [-1.0, -1.0, -1.0],
+                upper: [0.15, 1.0, 1.0],
+                fk: Box::new(|q: &[f64]| ([q[0] + q[1], q[1], 0.0], vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0])),
+            }),
+        };
+        let cfg = ScpConfig { iterations: 0, ..ScpConfig::default() };
+        let out = Scp::new(2, 3, true, cfg).maximise(&mut linear(vec![1e5; 6]), &[1.0; 6], &limits).unwrap();
+        assert!(limits.violation(&out.plan) <= 1e-9, "plan {:?} stays outside", out.plan);
     }
 }
