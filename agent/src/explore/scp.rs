@@ -212,10 +212,7 @@ impl Scp {
     /// A feasible plan from standing still by the LPs alone with no objective (only the slacks
     /// cost), or `None` if the boxes cannot be reached within the iterations.
     fn recover(&mut self, limits: &Limits) -> Option<Vec<f32>> {
-        let n = self.n;
-        let mut plan: Vec<f32> = (0..n * self.steps)
-            .map(|j| ((-limits.center[j % n] / limits.half[j % n]).clamp(-1.0, 1.0)) as f32)
-            .collect();
+        let mut plan = standing_still(limits, self.n * self.steps);
         let mut violation = limits.violation(&plan);
         let flat = vec![0.0f32; plan.len()];
         let mut trust = self.cfg.trust_max;
@@ -340,12 +337,16 @@ impl Scp {
     }
 }
 
+/// The plan of `len` normalised actions whose env deltas are all 0.
+fn standing_still(limits: &Limits, len: usize) -> Vec<f32> {
+    let n = limits.q0.len();
+    (0..len).map(|j| ((-limits.center[j % n] / limits.half[j % n]).clamp(-1.0, 1.0)) as f32).collect()
+}
+
 /// The first feasible plan on the way from `plan` to standing still (every env delta 0),
 /// halving the distance each time; `None` if even standing still is infeasible.
 fn back_off(plan: &[f32], limits: &Limits) -> Option<Vec<f32>> {
-    let n = limits.q0.len();
-    let still: Vec<f32> =
-        (0..plan.len()).map(|j| ((-limits.center[j % n] / limits.half[j % n]).clamp(-1.0, 1.0)) as f32).collect();
+    let still = standing_still(limits, plan.len());
     let mut t = 1.0f32;
     for _ in 0..30 {
         t *= 0.5;
