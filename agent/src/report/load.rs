@@ -9,28 +9,6 @@ use super::{Episode, Experiment, Method, ReportError, Run};
 /// The file every run writes.
 const METRICS: &str = "metrics.csv";
 
-/// Columns a metrics file must have; any others are ignored so the format can grow.
-const REQUIRED: [&str; 18] = [
-    "episode",
-    "env_steps",
-    "explore_return",
-    "eval_return",
-    "explore_success",
-    "eval_success",
-    "termination",
-    "workspace_exits",
-    "filter_interventions",
-    "mean_plan_deviation",
-    "psi_loss",
-    "psi_error",
-    "time_env",
-    "time_embed",
-    "time_plan",
-    "time_learn",
-    "time_eval",
-    "wall_time",
-];
-
 /// Loads the experiment in `dir`.
 ///
 /// `dir/metrics.csv` is one method named after `dir` with one run; otherwise every
@@ -93,7 +71,9 @@ pub fn read_metrics(path: &Path) -> Result<Vec<Episode>, ReportError> {
     let csv_err = |source| ReportError::Csv { path: path.to_path_buf(), source };
     let mut reader = csv::Reader::from_reader(bytes.as_slice());
     let headers = reader.headers().map_err(csv_err)?;
-    if let Some(column) = REQUIRED.iter().find(|c| !headers.iter().any(|h| h == **c)) {
+    // Columns beyond the trainer's are ignored so the format can grow.
+    let mut required = Episode::COLUMNS.into_iter().filter(|c| !Episode::OPTIONAL.contains(c));
+    if let Some(column) = required.find(|c| !headers.iter().any(|h| h == *c)) {
         return Err(ReportError::MissingColumn { path: path.to_path_buf(), column });
     }
     reader.deserialize().collect::<Result<Vec<Episode>, _>>().map_err(csv_err)

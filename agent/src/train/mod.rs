@@ -113,6 +113,33 @@ pub struct EpisodeMetrics {
     pub violation: String,
 }
 
+impl EpisodeMetrics {
+    /// The CSV's columns, in order (a test holds them to the fields).
+    pub const COLUMNS: [&'static str; 19] = [
+        "episode",
+        "env_steps",
+        "explore_return",
+        "eval_return",
+        "explore_success",
+        "eval_success",
+        "termination",
+        "workspace_exits",
+        "filter_interventions",
+        "mean_plan_deviation",
+        "psi_loss",
+        "psi_error",
+        "time_env",
+        "time_embed",
+        "time_plan",
+        "time_learn",
+        "time_eval",
+        "wall_time",
+        "violation",
+    ];
+    /// Columns a file written before they existed may lack; they read as their defaults.
+    pub const OPTIONAL: [&'static str; 1] = ["violation"];
+}
+
 /// Counters that continue across checkpoints.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Progress {
@@ -368,5 +395,17 @@ impl Trainer {
     /// The normalised actions of a recorded episode's env-unit ones.
     pub fn normalise_actions(&self, actions: &[Vec<f64>]) -> Vec<Vec<f32>> {
         actions.iter().map(|a| self.normalised(a)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::EpisodeMetrics;
+
+    #[test]
+    fn the_column_list_is_the_fields_in_order() {
+        let v = serde_json::to_value(EpisodeMetrics::default()).unwrap();
+        let fields: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+        assert_eq!(fields, EpisodeMetrics::COLUMNS);
     }
 }

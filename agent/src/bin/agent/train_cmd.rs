@@ -231,16 +231,11 @@ fn truncate_metrics(path: &Path, keep: u64) -> Result<usize, String> {
         w.serialize(r).map_err(|e| csv_err(&tmp, e))?;
     }
     if rows.is_empty() {
-        w.write_record(header()).map_err(|e| csv_err(&tmp, e))?;
+        w.write_record(EpisodeMetrics::COLUMNS).map_err(|e| csv_err(&tmp, e))?;
     }
     w.flush().map_err(|e| csv_err(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| csv_err(path, e))?;
     Ok(rows.len())
-}
-
-fn header() -> Vec<String> {
-    let v = serde_json::to_value(EpisodeMetrics::default()).expect("serialises");
-    v.as_object().expect("struct").keys().cloned().collect()
 }
 
 /// candle splits work over RAYON_NUM_THREADS threads, read whenever it splits: set it before
@@ -299,7 +294,7 @@ pub fn train(a: TrainArgs) -> Result<(), String> {
         _ => {
             let file = std::fs::File::create(&csv_path).map_err(|e| csv_err(&csv_path, e))?;
             let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(file);
-            w.write_record(header()).map_err(|e| csv_err(&csv_path, e))?;
+            w.write_record(EpisodeMetrics::COLUMNS).map_err(|e| csv_err(&csv_path, e))?;
             w
         }
     };
