@@ -11,6 +11,10 @@
 //!   trained on the state that was reached, with the reward received on arriving there:
 //!   `V(z′) ← r + γ (1 − terminated) V′(Ψ(z′, π′(z′)))`. Where a Q is needed (planning),
 //!   `Q(z, a) := V(Ψ(z, a))`.
+//!   With `anchor_v` (not in the paper) the loss also fits V(Ψ(z, a)) to the same target, Ψ
+//!   frozen: the bootstrap and the actor read V only at Ψ's predictions, where plain Eq. 9 never
+//!   trains it, and on the Baxter twin that gap grew without bound (V of 50 … 2000 with rewards in
+//!   [−1, 0.9], RESULTS.md). Anchoring makes V∘Ψ a Q trained on the taken actions, as DDPG's.
 //! - Reward head r̂(z′) ≈ r, trained on the same transitions (state-only reward, as above).
 //!
 //! Output layers start in `U(−3e-3, 3e-3)` as in Lillicrap et al.
@@ -54,6 +58,9 @@ pub struct DdpgConfig {
     pub reward_lr: f64,
     /// Bound of the output layers' initial weights.
     pub final_bound: f64,
+    /// V critic: also fit V(Ψ(z, a)) to the target (see the module's docs).
+    #[serde(default)]
+    pub anchor_v: bool,
 }
 
 impl DdpgConfig {
@@ -70,6 +77,7 @@ impl DdpgConfig {
             critic_lr: 1e-3,
             reward_lr: 1e-3,
             final_bound: 3e-3,
+            anchor_v: false,
         }
     }
 }
@@ -202,20 +210,24 @@ impl Ddpg {
     /// The critic's loss on a batch (Eq. 7 for Q, Eq. 9 as DESIGN.md reads it for V).
     pub fn critic_loss(&self, b: &Batch, psi: Option<&Dynamics>) -> Result<Tensor> {
         let not_done = (1.0 - &b.terminated)?;
+        let a_next = self.actor_target.forward_frozen(&b.z_next)?.tanh()?;
         let (pred, next_value) = match self.cfg.critic {
             CriticKind::Q => {
-                let a_next = self.actor_target.forward_frozen(&b.z_next)?.tanh()?;
                 let q_next = self.critic_target.forward_frozen(&Tensor::cat(&[&b.z_next, &a_next], 1)?)?;
                 (self.critic.forward(&Tensor::cat(&[&b.z, &b.a], 1)?)?, q_next)
             }
             CriticKind::V => {
-                let a_next = self.actor_target.forward_frozen(&b.z_next)?.tanh()?;
                 let v_next = self.critic_target.forward_frozen(&need(psi)?.next_state_frozen(&b.z_next, &a_next)?)?;
                 (self.critic.forward(&b.z_next)?, v_next)
             }
         };
         let target = (&b.r + (not_done * next_value)? * self.cfg.gamma)?.detach();
-        (pred - target)?.sqr()?.mean_all()
+        let loss = (pred - &target)?.sqr()?.mean_all()?;
+        if self.cfg.critic == CriticKind::V && self.cfg.anchor_v {
+            let predicted = need(psi)?.next_state_frozen(&b.z, &b.a)?.detach();
+            return loss + (self.critic.forward(&predicted)? - &target)?.sqr()?.mean_all()?;
+        }
+        Ok(loss)
     }
 
     /// The actor's loss: −Q(z, π(z)) (Eq. 6) or −V(Ψ(z, π(z))) (Eq. 10), batch mean.

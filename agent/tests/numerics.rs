@@ -49,7 +49,11 @@ fn batch() -> Batch {
 }
 
 fn small(critic: CriticKind) -> (Ddpg, Dynamics) {
-    let cfg = DdpgConfig { hidden: vec![3, 2], gamma: 0.9, ..DdpgConfig::paper(2, 1, critic) };
+    small_with(critic, false)
+}
+
+fn small_with(critic: CriticKind, anchor_v: bool) -> (Ddpg, Dynamics) {
+    let cfg = DdpgConfig { hidden: vec![3, 2], gamma: 0.9, anchor_v, ..DdpgConfig::paper(2, 1, critic) };
     let ddpg = Ddpg::new(cfg, 0, &CPU).unwrap();
     let psi = Dynamics::new(DynamicsConfig { hidden: vec![3], ..DynamicsConfig::paper(2, 1, 1) }, 0, &CPU).unwrap();
     for (phase, params) in [
@@ -86,6 +90,7 @@ fn close(got: f64, want: f64, tol: f64) {
 // q_actor_loss  = -mean(Q(critic, z, pi(actor, z)))
 // v_critic_loss = mean((V(critic, zn) - (r + gamma*(1-term)*V(critic_t, Psi(zn, pi(actor_t, zn)))))**2)
 // v_actor_loss  = -mean(V(critic, Psi(z, pi(actor, z))))
+// v_anchored    = v_critic_loss + mean((V(critic, Psi(z, a)) - y)**2), y the V target above
 // reward_loss   = mean((mlp(reward, zn) - r)**2)
 // psi_loss      = mean(sqrt(sum((Psi(z, a) - zn)**2, 1) + 1e-8))
 #[test]
@@ -99,6 +104,21 @@ fn ddpg_and_dynamics_losses_match_the_numpy_reference() {
     let (v, psi) = small(CriticKind::V);
     close(scalar(v.critic_loss(&b, Some(&psi)).unwrap()), 0.33256221188358187, 1e-5);
     close(scalar(v.actor_loss(&b.z, Some(&psi)).unwrap()), 0.07291544493584715, 1e-5);
+}
+
+#[test]
+fn the_anchored_v_critic_adds_v_of_psis_prediction_against_the_same_target() {
+    let b = batch();
+    let (mut v, psi) = small_with(CriticKind::V, true);
+    close(scalar(v.critic_loss(&b, Some(&psi)).unwrap()), 0.6533628869909338, 1e-5);
+    let (psi0, actor0, critic0) =
+        (snapshot(&[psi.params()]), snapshot(&[&v.actor.params]), snapshot(&[&v.critic.params]));
+    v.update_critic(&b, Some(&psi)).unwrap();
+    assert_eq!(snapshot(&[psi.params()]), psi0, "Ψ is frozen in the critic's loss");
+    assert_eq!(snapshot(&[&v.actor.params]), actor0, "the actor is not the critic's to move");
+    assert_ne!(snapshot(&[&v.critic.params]), critic0);
+    let (q, _) = small_with(CriticKind::Q, true);
+    close(scalar(q.critic_loss(&b, None).unwrap()), 0.33272800623116233, 1e-5);
 }
 
 // The reference (numpy) for the embedding, 8×8 images, 2 channels, latent 3, α 0.5, ε 1e-8:

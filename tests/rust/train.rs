@@ -99,3 +99,67 @@ fn a_run_killed_with_sigkill_resumes_at_its_checkpoint_and_ends_as_an_uninterrup
     assert_eq!(replay_pushed(&cut).1, reference.last().unwrap().env_steps);
     std::fs::remove_dir_all(tmp).unwrap();
 }
+
+/// "No change" error of the replay's episodes at k = 1..=k, computed here from the buffer file.
+fn still_errors(replay: &agent::replay::Replay, k: usize) -> Vec<f64> {
+    let mut episodes: Vec<Vec<Vec<f32>>> = vec![Vec::new()];
+    for i in 0..replay.len() {
+        let t = replay.get(i);
+        episodes.last_mut().unwrap().push(t.z.clone());
+        if t.terminated || t.truncated {
+            episodes.last_mut().unwrap().push(t.z_next.clone());
+            episodes.push(Vec::new());
+        }
+    }
+    (1..=k)
+        .map(|j| {
+            let d: Vec<f64> = episodes
+                .iter()
+                .flat_map(|e| (j..e.len()).map(move |t| (t, e)))
+                .map(|(t, e)| e[t].iter().zip(&e[t - j]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt())
+                .collect();
+            d.iter().sum::<f64>() / d.len() as f64
+        })
+        .collect()
+}
+
+#[test]
+fn agent_diagnose_reads_the_runs_buffer_and_traces_the_policy() {
+    let server = Server::start("py_envs/Mock-v0", &unique_key("diagnose"), &[]);
+    let out = std::env::temp_dir().join(format!("rlenv-diagnose-{}", agent::env::random_hex(6)));
+    let train = train_cmd(&server, &out, &["--critic", "v", "--anchor-v", "true", "--episodes", "4"]).status();
+    assert!(train.unwrap().success());
+    let output = Command::new(env!("CARGO_BIN_EXE_agent"))
+        .args(["diagnose", "--env", &server.key, "--connect", &server.endpoint, "--k", "3", "--trace", "1"])
+        .arg("--run")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8(output.stdout).unwrap();
+    assert!(output.status.success(), "{text}{}", String::from_utf8_lossy(&output.stderr));
+    let replay = agent::replay::Replay::load(&out.join("checkpoint/replay.safetensors"), 3, 2).unwrap();
+    assert!(text.contains(&format!("after 4 episodes: 4 episodes, {} transitions", replay.len())), "{text}");
+    let still = still_errors(&replay, 3);
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .filter(|l| l.split_whitespace().count() == 4 && l.trim_start().starts_with(['1', '2', '3']))
+        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 3, "{text}");
+    for (k, row) in rows.iter().enumerate() {
+        assert_eq!(row[0], (k + 1) as f64);
+        assert!(
+            (row[2] - still[k]).abs() < 1e-3,
+            "k = {}: no change {} vs {} from the buffer",
+            k + 1,
+            row[2],
+            still[k]
+        );
+        assert!(row[1] > 0.0 && (row[3] - row[1] / row[2]).abs() < 0.01, "{row:?}");
+    }
+    assert!(text.contains("critic: V(Ψ(z, a)) − V(z′)"), "{text}");
+    let trace: Vec<&str> = text.lines().skip_while(|l| !l.starts_with("trace 0")).skip(1).collect();
+    assert!((1..=10).contains(&trace.len()) && trace.last().unwrap().contains("end: "), "{text}");
+    assert!(trace.iter().all(|l| l.contains("π [") && l.matches(['+', '-']).count() >= 4), "{text}");
+    std::fs::remove_dir_all(out).unwrap();
+}

@@ -8,6 +8,7 @@
 //! Every episode's reset seed is a function of the run's seed and the episode index, so a run
 //! resumed from a checkpoint ([`Trainer::save_checkpoint`]) meets the same env episodes.
 
+mod diagnose;
 mod encoder;
 mod resume;
 
@@ -15,6 +16,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 
+pub use diagnose::{Diagnosis, Group, Outcome, TraceStep};
 pub use encoder::Encoder;
 use encoder::{probe_latent, Stacked};
 pub use resume::{latest_checkpoint, CHECKPOINT_DIR};

@@ -6,6 +6,7 @@ use std::time::Duration;
 
 mod bench_collect;
 mod config;
+mod diagnose_cmd;
 mod pretrain_cmd;
 mod train_cmd;
 
@@ -54,6 +55,10 @@ enum Command {
     Train(Box<train_cmd::TrainArgs>),
     /// Run a trained policy deterministically and print its returns and success rate.
     Eval(train_cmd::EvalArgs),
+    /// Measure a trained run's Ψ, critic and actor on its own replay buffer (Ψ against "no
+    /// change", the critic's value of successes and exits, the actor's claimed gain and
+    /// saturation), then print deterministic episodes step by step.
+    Diagnose(diagnose_cmd::DiagnoseArgs),
     /// Every method × seed of an experiment file, in parallel over its env keys; then the plot
     /// and the success table.
     ///
@@ -272,6 +277,7 @@ fn run(cli: Cli) -> Result<(), EnvError> {
         Command::Pretrain(args) => pretrain_cmd::pretrain(args).map_err(EnvError::Usage)?,
         Command::Train(args) => train_cmd::train(*args).map_err(EnvError::Usage)?,
         Command::Eval(args) => train_cmd::eval(args).map_err(EnvError::Usage)?,
+        Command::Diagnose(args) => diagnose_cmd::diagnose(args).map_err(EnvError::Usage)?,
         Command::Experiment { file, resume } => experiment(&file, resume).map_err(EnvError::Usage)?,
         Command::Plot(args) => plot(&args).map_err(EnvError::Usage)?,
         Command::Bench { which: BenchCommand::Step { conn, echo_key, echo_connect, unix, steps, warmup, json } } => {

@@ -37,6 +37,11 @@ pub struct TrainArgs {
     /// Critic: Q(z, a) or V(z) with the policy gradient through Ψ.
     #[arg(long, value_enum, default_value = "q")]
     pub critic: agent::ddpg::CriticKind,
+    /// V critic: also fit V(Ψ(z, a)) to the same target as V(z′), Ψ frozen (not in the paper;
+    /// without it the bootstrap and the actor read V only where it is never trained, and on the
+    /// Baxter twin V grew far beyond any return; see RESULTS.md).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub anchor_v: bool,
     /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
     #[arg(long, value_enum, default_value = "q")]
     pub objective: agent::explore::Objective,
@@ -176,11 +181,11 @@ pub fn build_with(a: &TrainArgs, env: ZenohEnv, given: Option<agent::train::Enco
         psi_error_steps: a.psi_error_steps,
         seed: a.seed,
     };
-    let critic = a.critic;
+    let (critic, anchor_v) = (a.critic, a.anchor_v);
     let mut trainer = Trainer::new(
         env,
         encoder,
-        move |s, m| agent::ddpg::DdpgConfig::paper(s, m, critic),
+        move |s, m| agent::ddpg::DdpgConfig { anchor_v, ..agent::ddpg::DdpgConfig::paper(s, m, critic) },
         explorer,
         filter,
         a.objective,
@@ -352,13 +357,18 @@ pub struct EvalArgs {
     pub config: Option<PathBuf>,
 }
 
+/// The flags a run directory was trained with (its run.json).
+pub fn load_run_args(run: &Path) -> Result<TrainArgs, String> {
+    let run_path = run.join(RUN);
+    let text = std::fs::read_to_string(&run_path).map_err(|err| {
+        format!("{}: {err}; is {} a run directory of `agent train`?", run_path.display(), run.display())
+    })?;
+    serde_json::from_str(&text).map_err(|err| csv_err(&run_path, err))
+}
+
 /// `agent eval`: the trained actor's returns, without exploration.
 pub fn eval(e: EvalArgs) -> Result<(), String> {
-    let run_path = e.run.join(RUN);
-    let text = std::fs::read_to_string(&run_path).map_err(|err| {
-        format!("{}: {err}; is {} a run directory of `agent train`?", run_path.display(), e.run.display())
-    })?;
-    let mut a: TrainArgs = serde_json::from_str(&text).map_err(|err| csv_err(&run_path, err))?;
+    let mut a = load_run_args(&e.run)?;
     a.conn = e.conn.clone();
     // The replay buffer is not used for evaluation; keep the allocation small.
     a.replay = 1;
