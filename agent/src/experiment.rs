@@ -357,6 +357,13 @@ pub fn run(
                 bar.set_length(r.episodes);
                 active.lock().expect("active")[i] = Some(r.clone());
                 let outcome = run_one(&r, &bin, &key, &connect, resume);
+                // A line per finished run, also where the bars are hidden (a log file, nohup).
+                let line =
+                    format!("{} seed {}: {} ({:.0} s)", outcome.method, outcome.seed, outcome.status, outcome.seconds);
+                match bar.is_hidden() {
+                    true => eprintln!("{line}"),
+                    false => bar.println(line),
+                }
                 active.lock().expect("active")[i] = None;
                 outcomes.lock().expect("outcomes").push(outcome);
             })

@@ -63,6 +63,9 @@ horizon = 2
             assert_eq!(run["explore"], if method == "ou" { "ou" } else { "trajopt" });
             assert_eq!(run["iterations"], 10, "shared [train] flags reach every run");
             assert!(stdout.contains(&format!("{method} seed {seed}: done")), "{stdout}");
+            // Without a terminal the bars are hidden; each run still reports as it finishes.
+            let stderr = String::from_utf8_lossy(&first.stderr);
+            assert_eq!(stderr.matches(&format!("{method} seed {seed}: done (")).count(), 1, "{stderr}");
         }
     }
     // Different seeds give different runs.
