@@ -91,7 +91,12 @@ def build(dtype: str, shape: tuple[int, ...], data: bytes, what: str = "ndarray"
             f"{what}.data holds {len(data)} bytes but shape {list(shape)} of {dtype} needs {expected}; "
             "send prod(shape) * itemsize bytes, little-endian, C order"
         )
-    arr = np.frombuffer(bytearray(data), dtype=dt).reshape(shape)  # a bytearray makes it writable
+    try:
+        arr = np.frombuffer(bytearray(data), dtype=dt).reshape(shape)  # a bytearray makes it writable
+    except ValueError as exc:
+        # A zero-size shape passes the length check with any other dimension; numpy still refuses
+        # more than 64 dimensions or an element count beyond its index type.
+        raise BadRequest(f"{what}.shape {list(shape)} is not an array numpy can hold: {exc}") from None
     if dtype == "bool" and arr.size and arr.view(np.uint8).max() > 1:
         raise BadRequest(f"{what} of dtype bool holds bytes other than 0 and 1")
     return arr

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from envserver import ndarray
+from envserver.errors import BadRequest
 
 _PLAIN = (str, bool, bytes, type(None))
 _INT_RANGE = (-(2**63), 2**64)
@@ -66,12 +67,19 @@ def _scalar(value: np.generic) -> object:
     return str(value)
 
 
-def from_wire(value: object) -> object:
+MAX_DEPTH = 64
+"""How deeply maps and arrays may nest in a free-form value (`options`): deeper is `bad_request`,
+not Python's RecursionError."""
+
+
+def from_wire(value: object, depth: int = 0) -> object:
     """A free-form wire value with its ndarrays as numpy arrays."""
+    if depth > MAX_DEPTH:
+        raise BadRequest(f"a value nests maps and arrays deeper than {MAX_DEPTH} levels")
     if isinstance(value, dict):
         if ndarray.looks_like(value):
             return ndarray.decode(value)
-        return {k: from_wire(v) for k, v in value.items()}
+        return {k: from_wire(v, depth + 1) for k, v in value.items()}
     if isinstance(value, list):
-        return [from_wire(v) for v in value]
+        return [from_wire(v, depth + 1) for v in value]
     return value
