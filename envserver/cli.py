@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from envserver import protocol, zconf
@@ -13,6 +14,17 @@ def _json_map(text: str) -> dict:
     value = json.loads(text)
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError("must be a JSON object, like '{\"image_shape\": [64, 64]}'")
+    return value
+
+
+def seconds(text: str) -> float:
+    """A duration flag: finite and >= 0, as PROTOCOL.md §4 and §7 require of timeouts and ttl_s."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"{text} s: give a finite number of seconds >= 0")
     return value
 
 
@@ -38,9 +50,9 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--record", metavar="DIR", help="write every episode to DIR/episode_<boot>_<episode>.npz")
     s.add_argument("--env-kwargs", type=_json_map, default={}, metavar="JSON", help="keyword arguments for the env")
     s.add_argument("--max-episode-steps", type=int, metavar="N", help="truncate episodes after N steps")
-    s.add_argument("--lease-ttl", type=float, default=10.0, metavar="S", help="lease time-to-live in seconds (10)")
-    s.add_argument("--reset-timeout", type=float, metavar="S", help="bound on one reset (default: env's, else 30 s)")
-    s.add_argument("--step-timeout", type=float, metavar="S", help="bound on one step (default: env's, else 10 s)")
+    s.add_argument("--lease-ttl", type=seconds, default=10.0, metavar="S", help="lease time-to-live in seconds (10)")
+    s.add_argument("--reset-timeout", type=seconds, metavar="S", help="bound on one reset (default: env's, else 30 s)")
+    s.add_argument("--step-timeout", type=seconds, metavar="S", help="bound on one step (default: env's, else 10 s)")
     s.add_argument("--clip-actions", action="store_true", help="clip out-of-box actions instead of refusing them")
     s.add_argument(
         "--max-request-bytes",

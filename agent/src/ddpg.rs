@@ -17,7 +17,12 @@
 //!   [−1, 0.9], RESULTS.md). Anchoring makes V∘Ψ a Q trained on the taken actions, as DDPG's.
 //! - Reward head r̂(z′) ≈ r, trained on the same transitions (state-only reward, as above).
 //!
-//! Output layers start in `U(−3e-3, 3e-3)` as in Lillicrap et al.
+//! Output layers start in `U(−3e-3, 3e-3)` as in Lillicrap et al., and the critic has their L2
+//! weight decay of 1e-2 (as PyTorch's Adam `weight_decay`, on every critic parameter). DESIGN.md
+//! takes its defaults from that paper; without the decay every critic diverged on the Baxter twin
+//! (Q and V alike, values in the hundreds to tens of thousands with rewards in [−1, 0.9]), where a
+//! few thousand transitions in a 6-D action space leave the critic free to extrapolate and the
+//! actor to find its errors (RESULTS.md).
 
 use candle_core::{Device, Module, Result, Tensor};
 
@@ -56,6 +61,9 @@ pub struct DdpgConfig {
     pub critic_lr: f64,
     /// Adam learning rate of the reward head.
     pub reward_lr: f64,
+    /// L2 weight decay of the critic (Lillicrap et al.: 1e-2), on every critic parameter.
+    #[serde(default)]
+    pub critic_weight_decay: f64,
     /// Bound of the output layers' initial weights.
     pub final_bound: f64,
     /// V critic: also fit V(Ψ(z, a)) to the target (see the module's docs).
@@ -76,6 +84,7 @@ impl DdpgConfig {
             actor_lr: 1e-4,
             critic_lr: 1e-3,
             reward_lr: 1e-3,
+            critic_weight_decay: 1e-2,
             final_bound: 3e-3,
             anchor_v: false,
         }
@@ -143,8 +152,8 @@ pub struct Ddpg {
     opt_reward: Adam,
 }
 
-fn adam(params: &Params, lr: f64) -> Adam {
-    Adam::new(params.vars(), AdamConfig::lr(lr))
+fn adam(params: &Params, lr: f64, weight_decay: f64) -> Adam {
+    Adam::new(params.vars(), AdamConfig { weight_decay, ..AdamConfig::lr(lr) })
 }
 
 impl Ddpg {
@@ -165,9 +174,9 @@ impl Ddpg {
         let critic_target = Net::new("critic", &critic_sizes, fb, seed + 1, device)?;
         let reward = Net::new("reward", &reward_sizes, fb, seed + 2, device)?;
         Ok(Self {
-            opt_actor: adam(&actor.params, cfg.actor_lr),
-            opt_critic: adam(&critic.params, cfg.critic_lr),
-            opt_reward: adam(&reward.params, cfg.reward_lr),
+            opt_actor: adam(&actor.params, cfg.actor_lr, 0.0),
+            opt_critic: adam(&critic.params, cfg.critic_lr, cfg.critic_weight_decay),
+            opt_reward: adam(&reward.params, cfg.reward_lr, 0.0),
             cfg,
             actor,
             actor_target,

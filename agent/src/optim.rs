@@ -23,12 +23,15 @@ pub struct AdamConfig {
     pub beta2: f64,
     /// ε added to the root of the second moment.
     pub eps: f64,
+    /// L2 penalty λ: `λ·p` is added to every gradient before the moments (PyTorch's Adam
+    /// `weight_decay`, the gradient of `λ/2 ‖p‖²`).
+    pub weight_decay: f64,
 }
 
 impl AdamConfig {
     /// PyTorch's defaults with a learning rate.
     pub fn lr(lr: f64) -> Self {
-        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
     }
 }
 
@@ -114,6 +117,7 @@ impl Adam {
                     b2: c.beta2 as f32,
                     lr_t: lr_t as f32,
                     eps_t: eps_t as f32,
+                    wd: c.weight_decay as f32,
                 };
                 var.as_tensor().inplace_op2(&g, &op)?;
             }
@@ -136,6 +140,7 @@ struct AdamStep<'a> {
     b2: f32,
     lr_t: f32,
     eps_t: f32,
+    wd: f32,
 }
 
 fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
@@ -157,8 +162,9 @@ impl InplaceOp2 for AdamStep<'_> {
         };
         let mut mo = self.moments.borrow_mut();
         let Moments { m, v } = &mut **mo;
-        let (b1, b2, lr, eps) = (self.b1, self.b2, self.lr_t, self.eps_t);
+        let (b1, b2, lr, eps, wd) = (self.b1, self.b2, self.lr_t, self.eps_t, self.wd);
         for (((p, &g), m), v) in p[a..b].iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let g = g + wd * *p;
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= lr * *m / (v.sqrt() + eps);
@@ -188,5 +194,39 @@ impl InplaceOp2 for SoftUpdate {
             *t = tau * s + (1.0 - tau) * *t;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three steps on `loss = 0.1 Σ p` from p = (1, −2), lr 0.1, against PyTorch's Adam written
+    /// out in numpy (float64):
+    ///
+    /// ```text
+    /// for t in 1..=3: g = 0.1 + wd*p; m = b1*m + (1-b1)*g; v = b2*v + (1-b2)*g*g
+    ///                 p -= lr * (m/(1-b1**t)) / (sqrt(v/(1-b2**t)) + eps)
+    /// ```
+    fn three_steps(weight_decay: f64) -> Vec<f32> {
+        let p = Var::from_slice(&[1.0f32, -2.0], 2, &candle_core::Device::Cpu).unwrap();
+        let mut opt = Adam::new(vec![p.clone()], AdamConfig { weight_decay, ..AdamConfig::lr(0.1) });
+        for _ in 0..3 {
+            opt.backward_step(&(p.as_tensor().sum_all().unwrap() * 0.1).unwrap()).unwrap();
+        }
+        p.as_tensor().to_vec1::<f32>().unwrap()
+    }
+
+    #[test]
+    fn adam_matches_pytorch_with_and_without_weight_decay() {
+        let close = |got: Vec<f32>, want: [f64; 2]| {
+            for (g, w) in got.iter().zip(want) {
+                assert!((*g as f64 - w).abs() < 1e-5, "got {got:?}, want {want:?}");
+                // f32 arithmetic
+            }
+        };
+        close(three_steps(0.0), [0.7000000299999978, -2.2999999700000022]);
+        // The decay outweighs the loss's pull on the second coordinate and turns it round.
+        close(three_steps(1.0), [0.70138244621909, -1.700664949214516]);
     }
 }

@@ -8,6 +8,7 @@ import struct
 import subprocess
 import sys
 
+import pytest
 import zenoh
 
 from envserver import cli, procs, zconf
@@ -36,6 +37,20 @@ def test_every_flag_has_a_help_text():
         "--clip-actions",
         "--max-request-bytes",
     }
+
+
+@pytest.mark.parametrize("flag", ["--lease-ttl", "--reset-timeout", "--step-timeout"])
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "soon"])
+def test_durations_must_be_finite_and_not_negative(flag, value, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.parser().parse_args(["serve", "py_envs/Mock-v0", "--key", "k", flag, value])
+    assert exit_.value.code == 2 and "seconds" in capsys.readouterr().err
+    assert (
+        getattr(
+            cli.parser().parse_args(["serve", "py_envs/Mock-v0", "--key", "k", flag, "0"]), flag[2:].replace("-", "_")
+        )
+        == 0.0
+    )
 
 
 def test_echo_answers_zenoh_and_unix_with_the_prepared_size(tmp_path):

@@ -239,7 +239,7 @@ impl AsyncZenohEnv {
 
     /// Starts an episode (acquiring the env first if needed). `seed: None` does not reseed.
     pub async fn reset(&mut self, seed: Option<u64>, options: Option<Map>) -> Result<Reset, EnvError> {
-        let deadline = Duration::from_secs_f64(self.spec.timeouts.reset_s) + self.config.grace;
+        let deadline = secs(self.spec.timeouts.reset_s).saturating_add(self.config.grace);
         for attempt in 0..2 {
             let lease = self.ensure_lease().await?;
             let msg = ResetRequest { v: PROTOCOL_VERSION, lease, rid: random_hex(16), seed, options: options.clone() };
@@ -267,7 +267,7 @@ impl AsyncZenohEnv {
         }
         let lease = self.lease().ok_or_else(|| EnvError::Usage("the lease was lost: call reset".into()))?;
         let msg = StepRequest { v: PROTOCOL_VERSION, lease, episode, t: self.t, action };
-        let deadline = Duration::from_secs_f64(self.spec.timeouts.step_s) + self.config.grace;
+        let deadline = secs(self.spec.timeouts.step_s).saturating_add(self.config.grace);
         let reply: StepReply = self.req.request("step", &msg, deadline).await.map_err(|e| self.note(e))?;
         self.t = reply.t;
         self.ended = reply.terminated || reply.truncated;
@@ -369,9 +369,16 @@ async fn fetch_spec(req: &Requester, config: &ClientConfig) -> Result<EnvSpec, E
     Ok(spec)
 }
 
+/// `s` seconds as a `Duration`, never panicking: decoding refuses negative and non-finite
+/// seconds, but a finite one can still exceed `Duration::MAX` (and a spec built in code is not
+/// decoded). NaN and negatives become zero, too-large values `Duration::MAX`.
+fn secs(s: f64) -> Duration {
+    Duration::try_from_secs_f64(s.max(0.0)).unwrap_or(Duration::MAX)
+}
+
 /// Renews the lease every third of its TTL while it is held; stops when the server refuses.
 async fn renew_loop(req: Requester, msg: AcquireRequest, ttl_s: f64, held: Arc<Mutex<Held>>, deadline: Duration) {
-    let period = Duration::from_secs_f64((ttl_s / 3.0).max(0.05));
+    let period = secs((ttl_s / 3.0).max(0.05));
     loop {
         tokio::time::sleep(period).await;
         match req.request::<_, AcquireReply>("acquire", &msg, deadline).await {

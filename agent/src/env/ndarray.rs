@@ -79,8 +79,10 @@ impl<'de> Deserialize<'de> for DType {
     }
 }
 
-/// An n-dimensional array as it travels on the wire.
+/// An n-dimensional array as it travels on the wire. Decoding it checks `data` against `shape`
+/// ([`NdArray::validate`]), wherever it sits in a message.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "WireNdArray")]
 pub struct NdArray {
     /// Element type.
     pub dtype: DType,
@@ -91,10 +93,44 @@ pub struct NdArray {
     pub data: Vec<u8>,
 }
 
+/// `prod(shape)`, or `None` when it does not fit a `usize`.
+pub(crate) fn element_count(shape: &[u64]) -> Option<usize> {
+    // A zero dimension empties the array whatever the other dimensions claim.
+    if shape.contains(&0) {
+        return Some(0);
+    }
+    shape.iter().try_fold(1usize, |n, &d| n.checked_mul(usize::try_from(d).ok()?))
+}
+
+/// The fields as decoded, before [`NdArray`] checks that they agree.
+#[derive(Deserialize)]
+#[serde(expecting = "struct NdArray")]
+struct WireNdArray {
+    dtype: DType,
+    shape: Vec<u64>,
+    #[serde(with = "serde_bytes")]
+    data: Vec<u8>,
+}
+
+impl TryFrom<WireNdArray> for NdArray {
+    type Error = String;
+
+    fn try_from(w: WireNdArray) -> Result<Self, String> {
+        let a = Self { dtype: w.dtype, shape: w.shape, data: w.data };
+        a.well_formed().map(|()| a)
+    }
+}
+
 impl NdArray {
-    /// Number of elements `prod(shape)`.
+    /// Number of elements `prod(shape)`, or `None` when it does not fit a `usize`.
+    pub fn checked_len(&self) -> Option<usize> {
+        element_count(&self.shape)
+    }
+
+    /// Number of elements `prod(shape)`; `usize::MAX` when that overflows, which a validated
+    /// array never does.
     pub fn len(&self) -> usize {
-        self.shape.iter().product::<u64>() as usize
+        self.checked_len().unwrap_or(usize::MAX)
     }
 
     /// Whether the array has no elements.
@@ -102,16 +138,28 @@ impl NdArray {
         self.len() == 0
     }
 
-    /// Checks that `data` holds exactly `prod(shape)` elements.
+    /// Checks that `data` holds exactly `prod(shape)` elements (PROTOCOL.md §2).
     pub fn validate(&self) -> Result<(), EnvError> {
-        let want = self.len() * self.dtype.itemsize();
+        self.well_formed().map_err(EnvError::Decode)
+    }
+
+    /// [`NdArray::validate`]'s check, with the reason as a plain message for serde.
+    pub(crate) fn well_formed(&self) -> Result<(), String> {
+        // Checked: a product that wraps could match a short (even empty) `data`.
+        let Some(want) = self.checked_len().and_then(|n| n.checked_mul(self.dtype.itemsize())) else {
+            return Err(format!(
+                "ndarray of shape {:?} and dtype {} claims more bytes than fit in memory \
+                 (prod(shape) × itemsize overflows), so no data can match it",
+                self.shape, self.dtype
+            ));
+        };
         if self.data.len() != want {
-            return Err(EnvError::Decode(format!(
+            return Err(format!(
                 "ndarray of shape {:?} and dtype {} needs {want} bytes, got {}",
                 self.shape,
                 self.dtype,
                 self.data.len()
-            )));
+            ));
         }
         Ok(())
     }

@@ -2,7 +2,7 @@
 //! them, so `rmp_serde::to_vec_named` writes canonical bytes.
 
 use serde::de::DeserializeOwned;
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use super::error::{EnvError, ErrorReply};
 use super::ndarray::NdArray;
@@ -29,10 +29,34 @@ pub type RenderRequest = VersionOnly;
 /// How long the server may take for each verb that moves the env.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Timeouts {
-    /// Seconds a reset may take (a real robot's can take 15 s).
+    /// Seconds a reset may take (a real robot's can take 15 s); finite and >= 0.
+    #[serde(deserialize_with = "reset_s")]
     pub reset_s: f64,
-    /// Seconds a step may take.
+    /// Seconds a step may take; finite and >= 0.
+    #[serde(deserialize_with = "step_s")]
     pub step_s: f64,
+}
+
+/// A duration in seconds, refused unless finite and >= 0 (§4, §7): the client waits that long,
+/// and a negative, NaN or infinite one has no meaning as a wait (nor a `Duration`).
+fn seconds<'de, D: Deserializer<'de>>(d: D, field: &str) -> Result<f64, D::Error> {
+    let s = f64::deserialize(d)?;
+    match s.is_finite() && s >= 0.0 {
+        true => Ok(s),
+        false => Err(serde::de::Error::custom(format!("{field} = {s}: must be a finite number of seconds >= 0"))),
+    }
+}
+
+fn reset_s<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    seconds(d, "timeouts.reset_s")
+}
+
+fn step_s<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    seconds(d, "timeouts.step_s")
+}
+
+fn ttl_s<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    seconds(d, "ttl_s")
 }
 
 /// Everything a client needs to know about an env.
@@ -190,7 +214,8 @@ pub struct AcquireRequest {
 pub struct AcquireReply {
     /// The lease to put in every controlling request.
     pub lease: String,
-    /// Seconds the lease lives without a valid request.
+    /// Seconds the lease lives without a valid request; finite and >= 0.
+    #[serde(deserialize_with = "ttl_s")]
     pub ttl_s: f64,
 }
 

@@ -4,12 +4,13 @@ use indexmap::IndexMap;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::ndarray::{DType, NdArray};
+use super::error::EnvError;
+use super::ndarray::{element_count, DType, NdArray};
 use super::value::Value;
 
-/// An observation or action space.
+/// An observation or action space. Decoding one checks §3's rules ([`Space::validate`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case")]
+#[serde(tag = "type", rename_all = "snake_case", try_from = "WireSpace")]
 pub enum Space {
     /// A box of `shape` with per-element bounds.
     Box {
@@ -53,7 +54,98 @@ pub enum Space {
     },
 }
 
+/// [`Space`] as decoded, before its rules are checked (sub-spaces are checked as they decode).
+#[derive(Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", expecting = "internally tagged enum Space")]
+enum WireSpace {
+    Box { dtype: DType, shape: Vec<u64>, low: NdArray, high: NdArray },
+    Discrete { n: u64, start: i64 },
+    MultiDiscrete { nvec: NdArray, start: NdArray },
+    MultiBinary { shape: Vec<u64> },
+    Dict { spaces: IndexMap<String, Space> },
+    Tuple { spaces: Vec<Space> },
+}
+
+impl TryFrom<WireSpace> for Space {
+    type Error = String;
+
+    fn try_from(w: WireSpace) -> Result<Self, String> {
+        let s = match w {
+            WireSpace::Box { dtype, shape, low, high } => Self::Box { dtype, shape, low, high },
+            WireSpace::Discrete { n, start } => Self::Discrete { n, start },
+            WireSpace::MultiDiscrete { nvec, start } => Self::MultiDiscrete { nvec, start },
+            WireSpace::MultiBinary { shape } => Self::MultiBinary { shape },
+            WireSpace::Dict { spaces } => Self::Dict { spaces },
+            WireSpace::Tuple { spaces } => Self::Tuple { spaces },
+        };
+        s.well_formed().map(|()| s)
+    }
+}
+
 impl Space {
+    /// Checks PROTOCOL.md §3's rules, for this space and every sub-space: a box's `low`/`high`
+    /// have its dtype and shape, hold no NaN and `low <= high`; a discrete `n >= 1`; a
+    /// multi-discrete's `nvec`/`start` are int64 of one shape with every `nvec >= 1`; a
+    /// multi-binary's element count fits in memory. [`Space::sample`] and [`Space::check`] rely
+    /// on them.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        self.well_formed().map_err(EnvError::Decode)
+    }
+
+    /// [`Space::validate`]'s check, with the broken rule as a plain message for serde.
+    fn well_formed(&self) -> Result<(), String> {
+        match self {
+            Self::Box { dtype, shape, low, high } => {
+                for (name, a) in [("low", low), ("high", high)] {
+                    if a.dtype != *dtype || a.shape != *shape {
+                        return Err(format!(
+                            "box {name} is {} of shape {:?}, §3 requires the box's dtype {dtype} and shape {shape:?}",
+                            a.dtype, a.shape
+                        ));
+                    }
+                    a.well_formed().map_err(|e| format!("box {name}: {e}"))?;
+                }
+                // NaN or crossed bounds have no value between them (and make `sample` panic).
+                match first_unordered(low, high) {
+                    Some(i) => Err(format!(
+                        "box bounds at element {i} are low = {}, high = {}; §3 requires low <= high and no NaN",
+                        element(low, i),
+                        element(high, i)
+                    )),
+                    None => Ok(()),
+                }
+            }
+            Self::Discrete { n: 0, .. } => Err("discrete space with n = 0; §3 requires n >= 1".into()),
+            Self::Discrete { .. } => Ok(()),
+            Self::MultiDiscrete { nvec, start } => {
+                if nvec.dtype != DType::I64 || start.dtype != DType::I64 || nvec.shape != start.shape {
+                    return Err(format!(
+                        "multi_discrete nvec is {} of shape {:?} and start {} of shape {:?}; §3 requires int64 \
+                         arrays of one shape",
+                        nvec.dtype, nvec.shape, start.dtype, start.shape
+                    ));
+                }
+                nvec.well_formed().map_err(|e| format!("multi_discrete nvec: {e}"))?;
+                start.well_formed().map_err(|e| format!("multi_discrete start: {e}"))?;
+                match int64s(nvec).position(|n| n < 1) {
+                    Some(i) => Err(format!("multi_discrete nvec[{i}] < 1; §3 requires every count >= 1")),
+                    None => Ok(()),
+                }
+            }
+            // Its values are int8 arrays of this shape, which §2 cannot size when it overflows.
+            Self::MultiBinary { shape } => match element_count(shape) {
+                Some(_) => Ok(()),
+                None => Err(format!("multi_binary shape {shape:?} has more elements than fit in memory")),
+            },
+            Self::Dict { spaces } => {
+                spaces.iter().try_for_each(|(k, s)| s.well_formed().map_err(|e| format!("{k}: {e}")))
+            }
+            Self::Tuple { spaces } => {
+                spaces.iter().enumerate().try_for_each(|(i, s)| s.well_formed().map_err(|e| format!("{i}: {e}")))
+            }
+        }
+    }
+
     /// Shape of a box space's values (`None` for other kinds).
     pub fn box_shape(&self) -> Option<Vec<usize>> {
         match self {
@@ -182,6 +274,33 @@ impl Space {
             Self::Dict { .. } => "dict",
             Self::Tuple { .. } => "tuple",
         }
+    }
+}
+
+/// The elements of an int64 array.
+fn int64s(a: &NdArray) -> impl Iterator<Item = i64> + '_ {
+    a.data.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+}
+
+/// The first element where `low <= high` fails (NaN included), compared in the arrays' own dtype
+/// (int64 through f64 would round), for two valid arrays of one dtype and shape.
+fn first_unordered(low: &NdArray, high: &NdArray) -> Option<usize> {
+    match low.dtype {
+        DType::I64 => int64s(low).zip(int64s(high)).position(|(l, h)| l > h),
+        // Every other dtype converts to f64 exactly; NaN is unordered, so it fails too.
+        _ => low
+            .to_f64_vec()
+            .into_iter()
+            .zip(high.to_f64_vec())
+            .position(|(l, h)| l.partial_cmp(&h).is_none_or(|o| o.is_gt())),
+    }
+}
+
+/// Element `i` of a valid array, written exactly.
+fn element(a: &NdArray, i: usize) -> String {
+    match a.dtype {
+        DType::I64 => int64s(a).nth(i).map_or_else(String::new, |v| v.to_string()),
+        _ => a.to_f64_vec().get(i).map_or_else(String::new, |v| v.to_string()),
     }
 }
 

@@ -253,7 +253,7 @@ fn as_ndarray(m: &Map) -> Option<Result<NdArray, String>> {
         })
         .collect();
     let a = NdArray { dtype, shape: shape?, data: data.clone() };
-    Some(a.validate().map(|()| a).map_err(|e| e.to_string()))
+    Some(a.well_formed().map(|()| a))
 }
 
 impl<'de> Deserialize<'de> for Value {

@@ -37,6 +37,11 @@ pub struct TrainArgs {
     /// Critic: Q(z, a) or V(z) with the policy gradient through Ψ.
     #[arg(long, value_enum, default_value = "q")]
     pub critic: agent::ddpg::CriticKind,
+    /// L2 weight decay of the critic (Lillicrap et al.'s 1e-2; 0 turns it off). A stored run
+    /// without this flag predates it and ran with 0.
+    #[arg(long, default_value_t = 1e-2)]
+    #[serde(default)]
+    pub critic_weight_decay: f64,
     /// V critic: also fit V(Ψ(z, a)) to the same target as V(z′), Ψ frozen (not in the paper;
     /// without it the bootstrap and the actor read V only where it is never trained, and on the
     /// Baxter twin V grew far beyond any return; see RESULTS.md).
@@ -181,11 +186,15 @@ pub fn build_with(a: &TrainArgs, env: ZenohEnv, given: Option<agent::train::Enco
         psi_error_steps: a.psi_error_steps,
         seed: a.seed,
     };
-    let (critic, anchor_v) = (a.critic, a.anchor_v);
+    let (critic, anchor_v, critic_weight_decay) = (a.critic, a.anchor_v, a.critic_weight_decay);
     let mut trainer = Trainer::new(
         env,
         encoder,
-        move |s, m| agent::ddpg::DdpgConfig { anchor_v, ..agent::ddpg::DdpgConfig::paper(s, m, critic) },
+        move |s, m| agent::ddpg::DdpgConfig {
+            anchor_v,
+            critic_weight_decay,
+            ..agent::ddpg::DdpgConfig::paper(s, m, critic)
+        },
         explorer,
         filter,
         a.objective,
