@@ -17,12 +17,11 @@
 //!   [−1, 0.9], RESULTS.md). Anchoring makes V∘Ψ a Q trained on the taken actions, as DDPG's.
 //! - Reward head r̂(z′) ≈ r, trained on the same transitions (state-only reward, as above).
 //!
-//! Output layers start in `U(−3e-3, 3e-3)` as in Lillicrap et al., and the critic has their L2
-//! weight decay of 1e-2 (as PyTorch's Adam `weight_decay`, on every critic parameter). DESIGN.md
-//! takes its defaults from that paper; without the decay every critic diverged on the Baxter twin
-//! (Q and V alike, values in the hundreds to tens of thousands with rewards in [−1, 0.9]), where a
-//! few thousand transitions in a 6-D action space leave the critic free to extrapolate and the
-//! actor to find its errors (RESULTS.md).
+//! Output layers start in `U(−3e-3, 3e-3)` as in Lillicrap et al. Their L2 weight decay of the
+//! critic (1e-2) is available (`critic_weight_decay`, as PyTorch's Adam `weight_decay`) but off by
+//! default: with Adam the decay is normalised like the loss gradient, and where TD errors are small
+//! (sparse or small rewards) it shrank every critic we tried to a constant within a few hundred
+//! episodes — on the Baxter twin and on cheetah alike (RESULTS.md).
 
 use candle_core::{Device, Module, Result, Tensor};
 
@@ -61,7 +60,8 @@ pub struct DdpgConfig {
     pub critic_lr: f64,
     /// Adam learning rate of the reward head.
     pub reward_lr: f64,
-    /// L2 weight decay of the critic (Lillicrap et al.: 1e-2), on every critic parameter.
+    /// L2 weight decay of the critic, on every critic parameter (Lillicrap et al. used 1e-2; off by
+    /// default, see the module's docs).
     #[serde(default)]
     pub critic_weight_decay: f64,
     /// Bound of the output layers' initial weights.
@@ -84,7 +84,7 @@ impl DdpgConfig {
             actor_lr: 1e-4,
             critic_lr: 1e-3,
             reward_lr: 1e-3,
-            critic_weight_decay: 1e-2,
+            critic_weight_decay: 0.0,
             final_bound: 3e-3,
             anchor_v: false,
         }

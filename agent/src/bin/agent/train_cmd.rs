@@ -37,9 +37,9 @@ pub struct TrainArgs {
     /// Critic: Q(z, a) or V(z) with the policy gradient through Ψ.
     #[arg(long, value_enum, default_value = "q")]
     pub critic: agent::ddpg::CriticKind,
-    /// L2 weight decay of the critic (Lillicrap et al.'s 1e-2; 0 turns it off). A stored run
-    /// without this flag predates it and ran with 0.
-    #[arg(long, default_value_t = 1e-2)]
+    /// L2 weight decay of the critic (Lillicrap et al. used 1e-2; with Adam and small TD errors it
+    /// shrinks the critic to a constant, so 0 by default).
+    #[arg(long, default_value_t = 0.0)]
     #[serde(default)]
     pub critic_weight_decay: f64,
     /// V critic: also fit V(Ψ(z, a)) to the same target as V(z′), Ψ frozen (not in the paper;
