@@ -147,8 +147,7 @@ impl Replay {
 
     /// The `i`-th held transition, oldest first.
     pub fn get(&self, i: usize) -> Transition {
-        assert!(i < self.len, "index {i} beyond {} transitions", self.len);
-        let j = (self.head + self.capacity - self.len + i) % self.capacity;
+        let j = self.slot(i);
         Transition {
             z: self.z[j * self.state..(j + 1) * self.state].to_vec(),
             a: self.a[j * self.action..(j + 1) * self.action].to_vec(),
@@ -157,6 +156,19 @@ impl Replay {
             terminated: self.terminated[j] != 0,
             truncated: self.truncated[j] != 0,
         }
+    }
+
+    /// Whether the `i`-th held transition, oldest first, ends its episode (terminated or
+    /// truncated), without copying it.
+    pub fn ends_episode(&self, i: usize) -> bool {
+        let j = self.slot(i);
+        self.terminated[j] != 0 || self.truncated[j] != 0
+    }
+
+    /// The ring slot of the `i`-th held transition, oldest first.
+    fn slot(&self, i: usize) -> usize {
+        assert!(i < self.len, "index {i} beyond {} transitions", self.len);
+        (self.head + self.capacity - self.len + i) % self.capacity
     }
 
     /// `n` slot indices drawn uniformly with replacement.

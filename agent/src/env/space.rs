@@ -97,13 +97,8 @@ impl Space {
         match self {
             Self::Box { dtype, shape, low, high } => {
                 for (name, a) in [("low", low), ("high", high)] {
-                    if a.dtype != *dtype || a.shape != *shape {
-                        return Err(format!(
-                            "box {name} is {} of shape {:?}, §3 requires the box's dtype {dtype} and shape {shape:?}",
-                            a.dtype, a.shape
-                        ));
-                    }
-                    a.well_formed().map_err(|e| format!("box {name}: {e}"))?;
+                    check_array(a, *dtype, shape)
+                        .map_err(|e| format!("box {name}: {e}; §3 requires the box's dtype and shape"))?;
                 }
                 // NaN or crossed bounds have no value between them (and make `sample` panic).
                 match first_unordered(low, high) {
@@ -118,15 +113,10 @@ impl Space {
             Self::Discrete { n: 0, .. } => Err("discrete space with n = 0; §3 requires n >= 1".into()),
             Self::Discrete { .. } => Ok(()),
             Self::MultiDiscrete { nvec, start } => {
-                if nvec.dtype != DType::I64 || start.dtype != DType::I64 || nvec.shape != start.shape {
-                    return Err(format!(
-                        "multi_discrete nvec is {} of shape {:?} and start {} of shape {:?}; §3 requires int64 \
-                         arrays of one shape",
-                        nvec.dtype, nvec.shape, start.dtype, start.shape
-                    ));
+                for (name, a) in [("nvec", nvec), ("start", start)] {
+                    check_array(a, DType::I64, &nvec.shape)
+                        .map_err(|e| format!("multi_discrete {name}: {e}; §3 requires int64 arrays of one shape"))?;
                 }
-                nvec.well_formed().map_err(|e| format!("multi_discrete nvec: {e}"))?;
-                start.well_formed().map_err(|e| format!("multi_discrete start: {e}"))?;
                 match int64s(nvec).position(|n| n < 1) {
                     Some(i) => Err(format!("multi_discrete nvec[{i}] < 1; §3 requires every count >= 1")),
                     None => Ok(()),

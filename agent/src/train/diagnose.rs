@@ -8,7 +8,7 @@
 
 use candle_core::{Device, Tensor};
 
-use super::{Stacked, TrainError, Trainer};
+use super::{TrainError, Trainer};
 use crate::ddpg::CriticKind;
 use crate::replay::Transition;
 
@@ -114,7 +114,12 @@ impl Trainer {
     /// Reads the newest `max_episodes` whole episodes in the replay buffer and measures Ψ, the
     /// critic and the actor on them (see the module's docs). `k` is Ψ's longest unroll.
     pub fn diagnose(&self, max_episodes: usize, k: usize) -> Result<Diagnosis, TrainError> {
-        let all: Vec<Transition> = (0..self.replay.len()).map(|i| self.replay.get(i)).collect();
+        // Only the newest episodes are copied out: walk back over `max_episodes` episode ends
+        // (the newest transition ends the newest episode, as whole episodes are pushed).
+        let ends: Vec<usize> =
+            (0..self.replay.len()).rev().filter(|&i| self.replay.ends_episode(i)).take(max_episodes + 1).collect();
+        let from = if ends.len() > max_episodes { ends[max_episodes] + 1 } else { 0 };
+        let all: Vec<Transition> = (from..self.replay.len()).map(|i| self.replay.get(i)).collect();
         let mut episodes: Vec<&[Transition]> = Vec::new();
         let mut start = 0;
         for (i, t) in all.iter().enumerate() {
@@ -123,7 +128,6 @@ impl Trainer {
                 start = i + 1;
             }
         }
-        let episodes = &episodes[episodes.len().saturating_sub(max_episodes)..];
         let trajectories: Vec<OwnedTrajectory> = episodes
             .iter()
             .map(|e| {
@@ -187,29 +191,22 @@ impl Trainer {
 
     /// One deterministic episode of π from a reset with `seed`, step by step.
     pub fn policy_trace(&mut self, seed: u64) -> Result<Vec<TraceStep>, TrainError> {
-        let first = self.env.reset(Some(seed))?;
-        let mut stack = Stacked::start(self.encoder.latent(&first.obs)?, self.encoder.stack());
         let v_critic = self.ddpg.config().critic == CriticKind::V;
         let mut out = Vec::new();
-        loop {
-            let z = Tensor::from_vec(stack.state(), (1, self.psi.config().state()), &Device::Cpu)?;
-            let a = self.ddpg.act(&z)?;
-            let value = self.ddpg.q(&z, &a, v_critic.then_some(&self.psi))?.flatten_all()?.to_vec1::<f32>()?[0] as f64;
-            let action = a.flatten_all()?.to_vec1::<f32>()?;
-            let step = self.env.step(self.wire(&action))?;
-            stack.push(self.encoder.latent(&step.obs)?);
+        self.run_policy(seed, |t, z, a, step| {
+            let psi = v_critic.then_some(&t.psi);
+            let value = t.ddpg.q(z, a, psi)?.flatten_all()?.to_vec1::<f32>()?[0] as f64;
             let done = step.terminated || step.truncated;
             let text = |k: &str| step.info.get(k).and_then(crate::env::Value::as_str).map(str::to_owned);
             out.push(TraceStep {
-                action,
+                action: a.flatten_all()?.to_vec1::<f32>()?,
                 value,
                 reward: step.reward,
                 termination: if done { text("termination") } else { None },
                 violation: if done { text("violation") } else { None },
             });
-            if done {
-                return Ok(out);
-            }
-        }
+            Ok(())
+        })?;
+        Ok(out)
     }
 }

@@ -374,17 +374,31 @@ impl Trainer {
 
     /// One episode of the deterministic actor from a reset with `seed`: its return and success.
     pub fn policy_episode(&mut self, seed: u64) -> Result<(f64, bool), TrainError> {
+        let mut total = 0.0;
+        let last = self.run_policy(seed, |_, _, _, step| {
+            total += step.reward;
+            Ok(())
+        })?;
+        Ok((total, last.is_success()))
+    }
+
+    /// Runs π deterministically from a reset with `seed`, showing `each` every step's state,
+    /// π(z) as a tensor and as the action sent, and the reply; returns the last reply.
+    fn run_policy(
+        &mut self,
+        seed: u64,
+        mut each: impl FnMut(&Self, &Tensor, &Tensor, &StepReply) -> Result<(), TrainError>,
+    ) -> Result<StepReply, TrainError> {
         let first = self.env.reset(Some(seed))?;
         let mut stack = Stacked::start(self.encoder.latent(&first.obs)?, self.encoder.stack());
-        let mut total = 0.0;
         loop {
             let z = Tensor::from_vec(stack.state(), (1, self.psi.config().state()), &Device::Cpu)?;
-            let a = self.ddpg.act(&z)?.flatten_all()?.to_vec1::<f32>()?;
-            let step = self.env.step(self.wire(&a))?;
-            total += step.reward;
+            let a = self.ddpg.act(&z)?;
+            let step = self.env.step(self.wire(&a.flatten_all()?.to_vec1::<f32>()?))?;
+            each(self, &z, &a, &step)?;
             stack.push(self.encoder.latent(&step.obs)?);
             if step.terminated || step.truncated {
-                return Ok((total, step.is_success()));
+                return Ok(step);
             }
         }
     }
