@@ -65,7 +65,10 @@ fn replay_pushed(out: &std::path::Path) -> (usize, u64) {
 
 #[test]
 fn a_run_killed_with_sigkill_resumes_at_its_checkpoint_and_ends_as_an_uninterrupted_one() {
-    let server = Server::start("py_envs/Mock-v0", &unique_key("resume"), &[]);
+    // A TTL far longer than the test: only the dead agent's vanished liveliness token can free the
+    // env for the resumed one in time.
+    let server = Server::start("py_envs/Mock-v0", &unique_key("resume"), &["--lease-ttl", "600"]);
+    let watch = agent::env::ZenohEnv::connect(&server.key, server.client()).unwrap();
     let tmp = std::env::temp_dir().join(format!("rlenv-resume-{}", agent::env::random_hex(6)));
     let (whole, cut) = (tmp.join("whole"), tmp.join("cut"));
     assert!(train_cmd(&server, &whole, &[]).status().unwrap().success());
@@ -78,8 +81,15 @@ fn a_run_killed_with_sigkill_resumes_at_its_checkpoint_and_ends_as_an_uninterrup
         assert!(start.elapsed().as_secs() < 60, "the run made no progress");
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
+    assert!(watch.status().unwrap().holder.is_some(), "the run holds the env");
+    let killed = std::time::Instant::now();
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
+    while watch.status().unwrap().holder.is_some() {
+        assert!(killed.elapsed().as_secs() < 3, "the dead agent's lease outlived its liveliness token");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    eprintln!("train: the dead agent's lease was dropped {:?} after the kill", killed.elapsed());
     let at_kill = rows_of(&cut.join("metrics.csv")).len();
     assert!((5..8).contains(&at_kill), "killed after {at_kill} episodes");
     let refused = train_cmd(&server, &cut, &[]).status().unwrap();

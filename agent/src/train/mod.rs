@@ -10,9 +10,10 @@
 
 mod diagnose;
 mod encoder;
+mod reconnect;
 mod resume;
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use candle_core::{Device, Tensor};
 
@@ -28,6 +29,9 @@ use crate::explore::filter::SafetyFilter;
 use crate::explore::{Explorer, Nets, Objective, StepContext};
 use crate::kinematics::JointBox;
 use crate::replay::{Replay, Transition};
+
+/// The `termination` of an exploration episode cut off by a restarted env server.
+pub const INTERRUPTED: &str = "interrupted";
 
 /// Why training stopped.
 #[derive(Debug, thiserror::Error)]
@@ -84,7 +88,7 @@ pub struct EpisodeMetrics {
     pub explore_success: bool,
     /// Whether the last evaluation episode succeeded.
     pub eval_success: bool,
-    /// How the exploration episode ended (`info.termination`).
+    /// How the exploration episode ended (`info.termination`, or [`INTERRUPTED`]).
     pub termination: String,
     /// Exploration episodes that ended at the workspace boundary, so far.
     pub workspace_exits: u64,
@@ -177,6 +181,8 @@ pub struct Trainer {
     progress: Progress,
     session_start: Instant,
     wall_at_start: f64,
+    /// How long to wait for a lost env server ([`Trainer::set_reconnect`]).
+    reconnect: Option<Duration>,
 }
 
 impl Trainer {
@@ -222,6 +228,7 @@ impl Trainer {
             progress: Progress::default(),
             session_start: Instant::now(),
             wall_at_start: 0.0,
+            reconnect: None,
         })
     }
 
@@ -256,7 +263,7 @@ impl Trainer {
         let mut m = EpisodeMetrics { episode: self.progress.episode, ..Default::default() };
         let seed = self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(self.progress.episode);
         let t = Instant::now();
-        let first = self.env.reset(Some(seed))?;
+        let first = self.reset_env(seed)?;
         m.time_env += t.elapsed().as_secs_f64();
         let t = Instant::now();
         let mut stack = Stacked::start(self.encoder.latent(&first.obs)?, self.encoder.stack());
@@ -265,7 +272,8 @@ impl Trainer {
         self.explorer.reset();
         let mut deviations = Vec::new();
         let mut episode: Vec<Transition> = Vec::new();
-        let last: StepReply = loop {
+        // `None`: a restarted server took the episode with it (see `reconnect`).
+        let last: Option<StepReply> = loop {
             let z = stack.state();
             let joints = self.joints(&obs);
             let t = Instant::now();
@@ -282,7 +290,12 @@ impl Trainer {
             }
             m.time_plan += t.elapsed().as_secs_f64();
             let t = Instant::now();
-            let step = self.env.step(self.wire(&action))?;
+            let Some(step) = self.step_env(&self.wire(&action))? else {
+                if let Some(cut) = episode.last_mut() {
+                    cut.truncated = true;
+                }
+                break None;
+            };
             m.time_env += t.elapsed().as_secs_f64();
             let t = Instant::now();
             stack.push(self.encoder.latent(&step.obs)?);
@@ -297,7 +310,7 @@ impl Trainer {
             });
             m.explore_return += step.reward;
             if step.terminated || step.truncated {
-                break step;
+                break Some(step);
             }
             obs = step.obs;
         };
@@ -306,9 +319,14 @@ impl Trainer {
         m.psi_error = self.psi_error(&episode)?;
         episode.iter().for_each(|t| self.replay.push(t));
         self.progress.env_steps += episode.len() as u64;
-        m.explore_success = last.is_success();
-        m.termination = last.termination().unwrap_or("").to_owned();
-        m.violation = last.info.get("violation").and_then(Value::as_str).unwrap_or("").to_owned();
+        match &last {
+            Some(last) => {
+                m.explore_success = last.is_success();
+                m.termination = last.termination().unwrap_or("").to_owned();
+                m.violation = last.info.get("violation").and_then(Value::as_str).unwrap_or("").to_owned();
+            }
+            None => m.termination = INTERRUPTED.to_owned(),
+        }
         self.progress.workspace_exits += (m.termination == "workspace") as u64;
         let t = Instant::now();
         m.psi_loss = self.learn()?;
@@ -373,13 +391,19 @@ impl Trainer {
     }
 
     /// One episode of the deterministic actor from a reset with `seed`: its return and success.
+    /// With [`Trainer::set_reconnect`], an episode cut off by a restarted server is run again.
     pub fn policy_episode(&mut self, seed: u64) -> Result<(f64, bool), TrainError> {
-        let mut total = 0.0;
-        let last = self.run_policy(seed, |_, _, _, step| {
-            total += step.reward;
-            Ok(())
-        })?;
-        Ok((total, last.is_success()))
+        loop {
+            let mut total = 0.0;
+            match self.run_policy(seed, |_, _, _, step| {
+                total += step.reward;
+                Ok(())
+            }) {
+                Ok(last) => return Ok((total, last.is_success())),
+                Err(TrainError::Env(e)) if self.recover(&e)? != reconnect::Recovery::Failed => continue,
+                Err(e) => return Err(e),
+            }
+        }
     }
 
     /// Runs π deterministically from a reset with `seed`, showing `each` every step's state,

@@ -110,6 +110,20 @@ pub struct TrainArgs {
     #[arg(long)]
     #[serde(skip)]
     pub config: Option<PathBuf>,
+    /// When the env server dies, wait up to SECONDS for it to come back and go on training (an
+    /// episode a restarted server cut off is kept as far as it got, its row marked
+    /// `interrupted`); without it the run stops and `--resume` continues it.
+    #[arg(long, value_name = "SECONDS", value_parser = seconds)]
+    #[serde(skip)]
+    pub reconnect: Option<f64>,
+}
+
+/// A duration flag: finite seconds ≥ 0.
+fn seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if s.is_finite() && s >= 0.0 => Ok(s),
+        _ => Err(format!("{text:?} is not a number of seconds ≥ 0")),
+    }
 }
 
 const METRICS: &str = "metrics.csv";
@@ -283,6 +297,7 @@ pub fn train(a: TrainArgs) -> Result<(), String> {
     }
     let env = ZenohEnv::connect(&a.conn.env, a.conn.config()).map_err(|e| e.to_string())?;
     let mut trainer = build(&a, env)?;
+    trainer.set_reconnect(a.reconnect.map(std::time::Duration::from_secs_f64));
     std::fs::create_dir_all(&out).map_err(|e| csv_err(&out, e))?;
     let stored = serde_json::to_value(&a).expect("args serialise");
     std::fs::write(&run_path, serde_json::to_string_pretty(&stored).expect("json"))
