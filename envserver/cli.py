@@ -28,6 +28,16 @@ def seconds(text: str) -> float:
     return value
 
 
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: give at least 1")
+    return value
+
+
 def _add_zenoh(p: argparse.ArgumentParser, listen_help: str) -> None:
     p.add_argument("--listen", action="append", metavar="EP", help=listen_help)
     p.add_argument("--connect", action="append", metavar="EP", help="Zenoh endpoint(s) to connect to (repeatable)")
@@ -55,6 +65,13 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--step-timeout", type=seconds, metavar="S", help="bound on one step (default: env's, else 10 s)")
     s.add_argument("--clip-actions", action="store_true", help="clip out-of-box actions instead of refusing them")
     s.add_argument(
+        "--num-envs",
+        type=_positive,
+        metavar="N",
+        help="serve N copies at PREFIX/<i> (i = 0 … N-1) plus PREFIX/step_batch, N steps in one query "
+        "(instance i is seeded S + i and records to DIR/<i>)",
+    )
+    s.add_argument(
         "--max-request-bytes",
         type=int,
         default=protocol.DEFAULT_MAX_REQUEST_BYTES,
@@ -75,7 +92,7 @@ def parser() -> argparse.ArgumentParser:
         "`bench ENV` / `bench all`: steps/s and ms per render of an env in-process "
         "(see `python -m envserver bench all --help`).",
     )
-    b.add_argument("what", help="`step`, an env id, or `all`")
+    b.add_argument("what", help="`step`, `batch` (see `bench batch --help`), an env id, or `all`")
     b.add_argument("--steps", type=int, default=2000, metavar="N", help="round trips per measurement (2000)")
     b.add_argument("--agent", metavar="PATH", help="the Rust agent binary, to measure its client too")
     b.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -84,6 +101,10 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:2] == ["bench", "batch"]:
+        from envserver import batchbench
+
+        return batchbench.main(argv[2:])
     if len(argv) >= 2 and argv[0] == "bench" and argv[1] != "step" and not argv[1].startswith("-"):
         from envserver import envbench
 
@@ -107,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
             step_timeout=args.step_timeout,
             clip_actions=args.clip_actions,
             max_request_bytes=args.max_request_bytes,
+            num_envs=args.num_envs,
         )
         return serve(opts)
     if args.command == "echo":

@@ -22,7 +22,7 @@ import threading
 import zenoh
 
 from envserver import protocol, zconf
-from envserver.server import QueryReply
+from envserver.instance import QueryReply
 
 log = logging.getLogger("envserver")
 _LEN = struct.Struct("<I")

@@ -1,102 +1,34 @@
-"""`envserver serve`: one env behind the keys of PROTOCOL.md §1, over Zenoh.
+"""`envserver serve`: one env behind the keys of PROTOCOL.md §1, or N of them (§9), over Zenoh.
 
-Threads:
-- the env thread makes the env, then serves `reset`, `step` and `render` one at a time, and
-  closes the env: MuJoCo and EGL contexts belong to the thread that made them. Those three
-  queryables use a direct callback (run on the Zenoh thread that received the query) that only
-  puts the query in the env thread's inbox, so a step costs one thread hand-off, as a channel
-  handler would, while one thread waits on three keys (Zenoh has no select over channels).
-  A duplicate that arrives while its first copy runs waits in the inbox and then finds the
-  cached reply: that is the "duplicate waits" rule of §7.
-- `spec`, `status`, `acquire` and `release` are ordinary callbacks guarded by the state lock, so
-  they are answered while the env is busy.
-- the watchdog answers `timeout` for a reset or step past its bound (§8) and expires leases.
-- a liveliness subscriber on `<prefix>/clients/*` ends the lease of a holder whose token goes.
-`<prefix>/alive` is declared after every queryable and withdrawn first on SIGINT/SIGTERM.
+Each env is an `Instance` (instance.py: its thread, state and keys). The main thread opens the
+session, declares every instance's keys and then the `alive` tokens (instances first, the batch
+prefix last), and on SIGINT/SIGTERM withdraws the tokens first. A vectorised server
+(`--num-envs N`) also answers `<prefix>/spec` (the common spec with `metadata.num_envs = N`) and
+`<prefix>/step_batch` (batch.py). Its instance `i` is seeded `--seed S` + i and records to
+`DIR/<i>/`; one `LeaseBook` gives a client one lease token for every instance it holds.
 """
 
 from __future__ import annotations
 
 import gc
 import logging
-import queue
 import secrets
 import signal
 import sys
 import threading
-from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
-from envserver import envload, protocol, zconf
-from envserver.errors import ProtocolError
-from envserver.recorder import Recorder
-from envserver.service import Service, guarded
-from envserver.state import State
-from envserver.watchdog import Watchdog
+from envserver import protocol, zconf
+from envserver.batch import BatchStep
+from envserver.instance import Instance, QueryReply, ServeOptions, payload_of
+from envserver.service import guarded
+from envserver.state import LeaseBook
+
+__all__ = ["ServeOptions", "Server", "serve"]
 
 log = logging.getLogger("envserver")
-ENCODING = zenoh.Encoding(protocol.ENCODING)
-
-
-@dataclass
-class ServeOptions:
-    env: str
-    key: str
-    listen: list[str] | None = None
-    connect: list[str] | None = None
-    zenoh_config: str | None = None
-    seed: int | None = None
-    record: str | None = None
-    env_kwargs: dict = field(default_factory=dict)
-    max_episode_steps: int | None = None
-    lease_ttl: float = 10.0
-    reset_timeout: float | None = None
-    step_timeout: float | None = None
-    clip_actions: bool = False
-    max_request_bytes: int = protocol.DEFAULT_MAX_REQUEST_BYTES
-
-
-class QueryReply:
-    """One Zenoh query, answered at most once (by its handler or by the watchdog, whichever is first)."""
-
-    __slots__ = ("_done", "_key", "_lock", "_query")
-
-    def __init__(self, query: zenoh.Query, key: str):
-        self._query = query
-        self._key = key
-        self._lock = threading.Lock()
-        self._done = False
-
-    def _claim(self) -> bool:
-        with self._lock:
-            if self._done:
-                return False
-            self._done = True
-            return True
-
-    def ok(self, payload: bytes) -> bool:
-        if not self._claim():
-            return False
-        try:
-            self._query.reply(self._key, payload, encoding=ENCODING)
-        finally:
-            self._query.drop()
-        return True
-
-    def err(self, exc: ProtocolError) -> bool:
-        if not self._claim():
-            return False
-        try:
-            self._query.reply_err(protocol.encode(protocol.Error.of(exc)), encoding=ENCODING)
-        finally:
-            self._query.drop()
-        return True
-
-
-def payload_of(query: zenoh.Query) -> bytes | None:
-    payload = query.payload
-    return payload.to_bytes() if payload is not None else None
 
 
 def check_prefix(prefix: str) -> str:
@@ -111,55 +43,36 @@ class Server:
         self.opts = opts
         self.prefix = check_prefix(opts.key)
         self.boot = secrets.token_hex(16)
-        self.service: Service | None = None
-        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
-        self._ready = threading.Event()
         self._stop = threading.Event()
-        self._startup_error: BaseException | None = None
-        self._env_thread = threading.Thread(target=self._env_main, name="env", daemon=True)
+        book = LeaseBook()
+        n = opts.num_envs
+        if n is not None and n < 1:
+            raise ValueError(f"--num-envs {n}: serve at least one env")
+        if n is None:
+            self.instances = [Instance(opts, self.prefix, self.boot, opts.seed, opts.record, book)]
+        else:
+            self.instances = [
+                Instance(
+                    opts,
+                    f"{self.prefix}/{i}",
+                    self.boot,
+                    None if opts.seed is None else opts.seed + i,
+                    None if opts.record is None else str(Path(opts.record) / str(i)),
+                    book,
+                )
+                for i in range(n)
+            ]
 
-    # -- the env thread ------------------------------------------------------------------------
-
-    def _env_main(self) -> None:
-        try:
-            self.service = self._make_service()
-        except BaseException as exc:
-            self._startup_error = exc
-            self._ready.set()
-            return
-        self._ready.set()
-        while (item := self._inbox.get()) is not None:
-            handler, key, query = item
-            guarded(handler, QueryReply(query, key), payload_of(query))
-        try:
-            self.service.close()
-        except Exception:
-            log.exception("closing the env failed")
-
-    def _make_service(self) -> Service:
-        o = self.opts
-        env = envload.make_env(o.env, o.env_kwargs, o.max_episode_steps)
-        bounds = envload.timeouts(env, o.reset_timeout, o.step_timeout)
-        spec = envload.build_spec(env, o.env, self.boot, o.clip_actions, bounds, o.max_episode_steps)
-        protocol.encode(spec)  # an env whose spaces have no protocol form fails here, at start
-        state = State(o.lease_ttl)
-        recorder = None
-        if o.record is not None:
-            recorder = Recorder(
-                o.record, o.env, self.boot, protocol.spec_hash(spec), spec.observation_space, spec.action_space
-            )
-        self.watchdog = Watchdog(on_tick=lambda: self.service.expire_leases() if self.service else None)
-        service = Service(env, spec, state, self.watchdog, recorder, o.seed, o.max_request_bytes)
-        state.on_lease_end = recorder.abandon if recorder is not None else None
-        log.info("made %s: observation %s, action %s", o.env, spec.observation_space, spec.action_space)
-        return service
-
-    # -- the main thread -----------------------------------------------------------------------
+    @property
+    def service(self):
+        """The first instance's service (the only one of a plain server)."""
+        return self.instances[0].service
 
     def run(self) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self._stop.set())
-        self._env_thread.start()
+        for instance in self.instances:
+            instance.start()
         o = self.opts
         listen = o.listen if o.listen is not None else (None if o.zenoh_config else [zconf.DEFAULT_ENDPOINT])
         try:
@@ -175,63 +88,65 @@ class Server:
                 session.close()
 
     def _serve(self, session: zenoh.Session) -> int:
-        self._ready.wait()
-        if self._startup_error is not None:
-            log.error("could not start %s: %s", self.opts.env, self._startup_error, exc_info=self._startup_error)
-            return 2
-        service = self.service
-        declared = [session.liveliness().declare_subscriber(f"{self.prefix}/clients/*", self._on_client, history=True)]
-        for verb, handler in (
-            ("spec", service.spec_request),
-            ("status", service.status),
-            ("acquire", service.acquire),
-            ("release", service.release),
-        ):
-            key = f"{self.prefix}/{verb}"
-            declared.append(session.declare_queryable(key, self._callback(handler, key)))
-        for verb, handler in (("reset", service.reset), ("step", service.step), ("render", service.render)):
-            key = f"{self.prefix}/{verb}"
-            declared.append(session.declare_queryable(key, self._to_env_thread(handler, key)))
-        self.watchdog.start()
+        for instance in self.instances:
+            if (error := instance.wait_ready()) is not None:
+                log.error("could not start %s: %s", self.opts.env, error, exc_info=error)
+                self._shutdown([], [])
+                return 2
+        declared = [entity for instance in self.instances for entity in instance.declare(session)]
+        prefixes = [instance.prefix for instance in self.instances]
+        if self.opts.num_envs is not None:
+            declared += self._declare_batch(session)
+            prefixes.append(self.prefix)
         # Everything made so far lives as long as the server: keep the collector from walking it
         # again and again (a full collection over gymnasium and numpy is a multi-ms stall).
         gc.freeze()
-        alive = session.liveliness().declare_token(f"{self.prefix}/alive")
-        log.info("serving %s (boot %s, spec %s)", self.prefix, self.boot, protocol.spec_hash(service.spec)[:12])
+        tokens = [session.liveliness().declare_token(f"{p}/alive") for p in prefixes]
+        what = self.prefix if self.opts.num_envs is None else f"{self.prefix}/{{0..{len(self.instances) - 1}}}"
+        log.info("serving %s (boot %s, spec %s)", what, self.boot, protocol.spec_hash(self.service.spec)[:12])
         print(f"envserver: serving {self.prefix} (boot {self.boot})", flush=True)
         while not self._stop.wait(0.5):
-            if not self._env_thread.is_alive():
-                log.error("the env thread ended; shutting down")
+            if not all(instance.thread.is_alive() for instance in self.instances):
+                log.error("an env thread ended; shutting down")
                 break
         log.info("shutting down")
-        alive.undeclare()
-        for entity in reversed(declared):
-            entity.undeclare()
-        self._inbox.put(None)
-        self._env_thread.join(timeout=max(service.spec.timeouts.step_s, 5.0))
-        self.watchdog.stop()
-        if service.recorder is not None:
-            with service.state.lock:  # the env thread may still be finishing a step
-                service.recorder.abandon()
-            service.recorder.close()
+        self._shutdown(tokens, declared)
         return 0
 
-    @staticmethod
-    def _callback(handler, key: str):
-        def on_query(query: zenoh.Query) -> None:
-            guarded(handler, QueryReply(query, key), payload_of(query))
+    def _declare_batch(self, session: zenoh.Session) -> list:
+        first = self.service.spec
+        spec = protocol.EnvSpec(**{**vars(first), "metadata": {**first.metadata, "num_envs": len(self.instances)}})
+        spec_bytes = protocol.encode(spec)
+        key = f"{self.prefix}/spec"
+        max_bytes = self.opts.max_request_bytes
 
-        return on_query
+        def spec_request(reply, payload):
+            protocol.decode(protocol.SpecRequest, payload, max_bytes)
+            reply.ok(spec_bytes)
 
-    def _to_env_thread(self, handler, key: str) -> zenoh.handlers.Callback:
-        put = self._inbox.put
-        return zenoh.handlers.Callback(lambda query: put((handler, key, query)), indirect=False)
+        def on_spec(query):
+            guarded(spec_request, QueryReply(query, key), payload_of(query))
 
-    def _on_client(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.service.holder_gone(str(sample.key_expr).rsplit("/", 1)[-1])
+        batch = BatchStep(self.instances, f"{self.prefix}/step_batch", max_bytes)
+        return [
+            session.declare_queryable(key, on_spec),
+            session.declare_queryable(batch.key, zenoh.handlers.Callback(batch, indirect=False)),
+        ]
+
+    def _shutdown(self, tokens: list, declared: list) -> None:
+        for token in tokens:
+            token.undeclare()
+        for entity in reversed(declared):
+            entity.undeclare()
+        join_s = max((i.service.spec.timeouts.step_s for i in self.instances if i.service), default=5.0)
+        for instance in self.instances:
+            instance.stop(max(join_s, 5.0))
 
 
 def serve(opts: ServeOptions) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    return Server(opts).run()
+    try:
+        return Server(opts).run()
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2

@@ -135,7 +135,10 @@ class Service:
         reply.ok(result)
 
     def step(self, reply, payload: bytes | None) -> None:
-        req = protocol.decode(protocol.StepRequest, payload, self.max_bytes)
+        self.step_request(reply, protocol.decode(protocol.StepRequest, payload, self.max_bytes))
+
+    def step_request(self, reply, req: protocol.StepRequest) -> None:
+        """A decoded step, from `<prefix>/step` or an item of `step_batch`."""
         started = time.monotonic()
         with self.state.lock:
             self.state.check_lease(req.lease, started)

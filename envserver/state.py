@@ -31,8 +31,37 @@ class Lease:
     expires: float
 
 
+class LeaseBook:
+    """Mints the lease tokens of one server's instances.
+
+    A client that holds several instances of a vectorised server holds them under one token, so
+    one `step_batch` request can name them all (§9). `lock` is taken inside an instance's state
+    lock, never the other way round, and covers minting and installing a lease.
+    """
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.states: list[State] = []
+
+    def token(self, client: str) -> str:
+        """(With `lock` held.) The token `client` holds elsewhere on this server, else a new one."""
+        for state in self.states:
+            lease = state.lease
+            if lease is not None and lease.client == client:
+                return lease.token
+        return secrets.token_hex(8)
+
+
 class State:
-    def __init__(self, ttl_s: float, first_episode: int | None = None, on_lease_end: Callable[[], None] | None = None):
+    def __init__(
+        self,
+        ttl_s: float,
+        first_episode: int | None = None,
+        on_lease_end: Callable[[], None] | None = None,
+        book: LeaseBook | None = None,
+    ):
+        self.book = book if book is not None else LeaseBook()
+        self.book.states.append(self)
         self.lock = threading.Lock()
         self.on_lease_end = on_lease_end  # called with the lock held; the recorder files the episode
         self.ttl_s = ttl_s
@@ -53,7 +82,8 @@ class State:
         """The lease for `client`: granted if none is live, renewed if `client` holds it."""
         self.expire(now)
         if self.lease is None:
-            self.lease = Lease(secrets.token_hex(8), client, now + self.ttl_s)
+            with self.book.lock:
+                self.lease = Lease(self.book.token(client), client, now + self.ttl_s)
             return self.lease.token
         if self.lease.client != client:
             raise LeaseHeld(f"env is held by client '{self.lease.client}'; wait for its release or expiry")

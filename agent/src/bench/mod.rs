@@ -1,6 +1,7 @@
 //! Benchmarks behind `agent bench …`: each measures against a baseline in the same run and
 //! reports a ratio, since these machines are shared and noisy.
 
+pub mod batch;
 pub mod learn;
 pub mod plan;
 pub mod step;

@@ -75,7 +75,7 @@ pub fn run(cfg: &StepBenchConfig) -> Result<StepBench, EnvError> {
     let request =
         encode(&StepRequest { v: PROTOCOL_VERSION, lease: "x".repeat(16), episode, t, action: action.clone() });
     let echo = match &cfg.echo_key {
-        Some(key) => Some(EchoClient::open(key, &cfg.echo_connect, &env)?),
+        Some(key) => Some(EchoClient::open(key, &cfg.echo_connect)?),
         None => None,
     };
     let mut unix = match &cfg.unix {
@@ -103,7 +103,7 @@ pub fn run(cfg: &StepBenchConfig) -> Result<StepBench, EnvError> {
         }
         if let Some(echo) = &echo {
             for _ in 0..n {
-                let dt = echo.round_trip(&env, &request)?;
+                let dt = echo.round_trip(&request)?;
                 if keep {
                     echoes.push(dt);
                 }
@@ -126,20 +126,26 @@ pub fn run(cfg: &StepBenchConfig) -> Result<StepBench, EnvError> {
     })
 }
 
-/// A bare Zenoh session querying the echo queryable.
-struct EchoClient {
+/// A bare Zenoh session querying the echo queryable, on its own runtime.
+pub(crate) struct EchoClient {
+    rt: tokio::runtime::Runtime,
     session: zenoh::Session,
     key: String,
 }
 
 impl EchoClient {
-    fn open(key: &str, connect: &[String], env: &ZenohEnv) -> Result<Self, EnvError> {
+    pub(crate) fn open(key: &str, connect: &[String]) -> Result<Self, EnvError> {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(|e| EnvError::Zenoh(format!("cannot start a tokio runtime: {e}")))?;
         let cfg = ClientConfig { connect: connect.to_vec(), ..ClientConfig::default() };
-        let session = env.block_on(async { zenoh::open(cfg.zenoh()?).await.map_err(EnvError::from) })?;
-        let echo = Self { session, key: key.to_owned() };
+        let session = rt.block_on(async { zenoh::open(cfg.zenoh()?).await.map_err(EnvError::from) })?;
+        let echo = Self { rt, session, key: key.to_owned() };
         // The echo may need a moment to be reachable through the new session.
         let start = Instant::now();
-        while echo.round_trip(env, b"ping").is_err() {
+        while echo.round_trip(b"ping").is_err() {
             if start.elapsed() > Duration::from_secs(10) {
                 return Err(EnvError::Usage(format!("no echo queryable answers at {key} via {connect:?}")));
             }
@@ -148,8 +154,8 @@ impl EchoClient {
         Ok(echo)
     }
 
-    fn round_trip(&self, env: &ZenohEnv, payload: &[u8]) -> Result<Duration, EnvError> {
-        env.block_on(async {
+    pub(crate) fn round_trip(&self, payload: &[u8]) -> Result<Duration, EnvError> {
+        self.rt.block_on(async {
             let t0 = Instant::now();
             let replies = self
                 .session

@@ -50,7 +50,7 @@ pub fn valid_client_id(id: &str) -> bool {
 
 /// Sends requests to one env prefix and turns replies into typed results.
 #[derive(Clone)]
-struct Requester {
+pub(crate) struct Requester {
     session: Session,
     prefix: String,
     alive: watch::Receiver<bool>,
@@ -58,7 +58,25 @@ struct Requester {
 }
 
 impl Requester {
-    async fn request<Req: Serialize, Rep: DeserializeOwned>(
+    /// A requester at `prefix` that follows the server's `<prefix>/alive` token.
+    pub(crate) async fn watching(
+        session: Session,
+        prefix: &str,
+        retries: u32,
+    ) -> Result<(Self, zenoh::pubsub::Subscriber<()>), EnvError> {
+        let (tx, alive) = watch::channel(false);
+        let sub = session
+            .liveliness()
+            .declare_subscriber(format!("{prefix}/alive"))
+            .history(true)
+            .callback(move |s| {
+                let _ = tx.send(s.kind() == SampleKind::Put);
+            })
+            .await?;
+        Ok((Self { session, prefix: prefix.to_owned(), alive, retries }, sub))
+    }
+
+    pub(crate) async fn request<Req: Serialize, Rep: DeserializeOwned>(
         &self,
         verb: &str,
         req: &Req,
@@ -154,19 +172,21 @@ impl AsyncZenohEnv {
         if !valid_client_id(&client_id) {
             return Err(EnvError::Usage(format!("client id {client_id:?} must match [A-Za-z0-9_.-]{{1,64}}")));
         }
-        let prefix = prefix.trim_end_matches('/').to_owned();
         let session = zenoh::open(config.zenoh()?).await?;
-        let (tx, alive) = watch::channel(false);
-        let alive_sub = session
-            .liveliness()
-            .declare_subscriber(format!("{prefix}/alive"))
-            .history(true)
-            .callback(move |s| {
-                let _ = tx.send(s.kind() == SampleKind::Put);
-            })
-            .await?;
-        let token = session.liveliness().declare_token(format!("{prefix}/clients/{client_id}")).await?;
-        let req = Requester { session, prefix: prefix.clone(), alive, retries: config.retries };
+        Self::on_session(session, prefix, client_id, config).await
+    }
+
+    /// Like [`AsyncZenohEnv::connect`] on an open session (the instances of a vectorised server
+    /// share one), as client `client_id`.
+    pub(crate) async fn on_session(
+        session: Session,
+        prefix: &str,
+        client_id: String,
+        config: ClientConfig,
+    ) -> Result<Self, EnvError> {
+        let prefix = prefix.trim_end_matches('/').to_owned();
+        let (req, alive_sub) = Requester::watching(session, &prefix, config.retries).await?;
+        let token = req.session.liveliness().declare_token(format!("{prefix}/clients/{client_id}")).await?;
         wait_alive(&req, &config).await?;
         let spec = fetch_spec(&req, &config).await?;
         Ok(Self {
@@ -259,6 +279,15 @@ impl AsyncZenohEnv {
     /// Takes one step. After a `timeout` error the env may still be stepping: calling `step`
     /// again sends the same `(episode, t)` and gets that step's reply, not a second step.
     pub async fn step(&mut self, action: Value) -> Result<StepReply, EnvError> {
+        let (episode, t, lease) = self.next_step()?;
+        let msg = StepRequest { v: PROTOCOL_VERSION, lease, episode, t, action };
+        let deadline = secs(self.spec.timeouts.step_s).saturating_add(self.config.grace);
+        let result = self.req.request("step", &msg, deadline).await;
+        self.took_step(result)
+    }
+
+    /// The `(episode, t, lease)` a step must carry now (what [`AsyncZenohEnv::step`] checks).
+    pub(crate) fn next_step(&self) -> Result<(u64, u64, String), EnvError> {
         let Some(episode) = self.episode else {
             return Err(EnvError::Usage("step before reset: call reset first".into()));
         };
@@ -266,9 +295,12 @@ impl AsyncZenohEnv {
             return Err(EnvError::Usage(format!("episode {episode} has ended: call reset")));
         }
         let lease = self.lease().ok_or_else(|| EnvError::Usage("the lease was lost: call reset".into()))?;
-        let msg = StepRequest { v: PROTOCOL_VERSION, lease, episode, t: self.t, action };
-        let deadline = secs(self.spec.timeouts.step_s).saturating_add(self.config.grace);
-        let reply: StepReply = self.req.request("step", &msg, deadline).await.map_err(|e| self.note(e))?;
+        Ok((episode, self.t, lease))
+    }
+
+    /// Keeps local state in line with one step's outcome, also one taken in a batch.
+    pub(crate) fn took_step(&mut self, result: Result<StepReply, EnvError>) -> Result<StepReply, EnvError> {
+        let reply = result.map_err(|e| self.note(e))?;
         self.t = reply.t;
         self.ended = reply.terminated || reply.truncated;
         Ok(reply)
@@ -348,7 +380,7 @@ impl Drop for AsyncZenohEnv {
     }
 }
 
-async fn wait_alive(req: &Requester, config: &ClientConfig) -> Result<(), EnvError> {
+pub(crate) async fn wait_alive(req: &Requester, config: &ClientConfig) -> Result<(), EnvError> {
     let mut alive = req.alive.clone();
     let up = tokio::time::timeout(config.connect_timeout, alive.wait_for(|a| *a)).await.is_ok_and(|r| r.is_ok());
     match up {
@@ -361,7 +393,7 @@ async fn wait_alive(req: &Requester, config: &ClientConfig) -> Result<(), EnvErr
     }
 }
 
-async fn fetch_spec(req: &Requester, config: &ClientConfig) -> Result<EnvSpec, EnvError> {
+pub(crate) async fn fetch_spec(req: &Requester, config: &ClientConfig) -> Result<EnvSpec, EnvError> {
     let spec: EnvSpec = req.request("spec", &SpecRequest { v: PROTOCOL_VERSION }, config.control_timeout).await?;
     if spec.v != PROTOCOL_VERSION {
         return Err(EnvError::Version { server: spec.v, client: PROTOCOL_VERSION });
@@ -372,7 +404,7 @@ async fn fetch_spec(req: &Requester, config: &ClientConfig) -> Result<EnvSpec, E
 /// `s` seconds as a `Duration`, never panicking: decoding refuses negative and non-finite
 /// seconds, but a finite one can still exceed `Duration::MAX` (and a spec built in code is not
 /// decoded). NaN and negatives become zero, too-large values `Duration::MAX`.
-fn secs(s: f64) -> Duration {
+pub(crate) fn secs(s: f64) -> Duration {
     Duration::try_from_secs_f64(s.max(0.0)).unwrap_or(Duration::MAX)
 }
 

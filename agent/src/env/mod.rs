@@ -18,6 +18,7 @@ mod protocol;
 pub mod record;
 mod space;
 mod value;
+mod vector;
 
 pub use client::{random_hex, valid_client_id, AsyncZenohEnv, Reset, ZenohEnv, MSGPACK};
 pub use config::{ClientConfig, DEFAULT_ENDPOINT, DEFAULT_ZENOH_CONFIG};
@@ -26,3 +27,4 @@ pub use ndarray::{DType, NdArray};
 pub use protocol::*;
 pub use space::{encode_f64, Space};
 pub use value::{Map, Value};
+pub use vector::VecEnv;

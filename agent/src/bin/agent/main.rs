@@ -125,6 +125,27 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// One env step in a `step_batch` of a vectorised server (`envserver serve --num-envs N`)
+    /// beside the same steps one query each and a bare Zenoh echo of the batch; per env step.
+    Batch {
+        #[command(flatten)]
+        conn: Conn,
+        /// Key of a bare echo queryable replying a batch reply's size, to compare with.
+        #[arg(long)]
+        echo_key: Option<String>,
+        /// Endpoint(s) of the echo's process.
+        #[arg(long)]
+        echo_connect: Vec<String>,
+        /// Timed batches per measurement.
+        #[arg(long, default_value_t = 500)]
+        batches: usize,
+        /// Untimed batches before timing.
+        #[arg(long, default_value_t = 50)]
+        warmup: usize,
+        /// Print one JSON line instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Training-update throughput (DDPG iteration with Q and V critic, TCN update) in candle,
     /// beside the identical PyTorch loop (scripts/bench_learn_torch.py) run in the same process tree.
     Learn {
@@ -294,6 +315,21 @@ fn run(cli: Cli) -> Result<(), EnvError> {
             match json {
                 true => println!("{}", serde_json::to_string(&result).expect("json")),
                 false => print!("{}", bench::table(&result)),
+            }
+        }
+        Command::Bench { which: BenchCommand::Batch { conn, echo_key, echo_connect, batches, warmup, json } } => {
+            let cfg = bench::batch::BatchBenchConfig {
+                env: conn.env.clone(),
+                client: conn.config(),
+                echo_key,
+                echo_connect: if echo_connect.is_empty() { conn.config().connect } else { echo_connect },
+                batches,
+                warmup,
+            };
+            let result = bench::batch::run(&cfg)?;
+            match json {
+                true => println!("{}", serde_json::to_string(&result).expect("json")),
+                false => print!("{}", bench::batch::table(&result)),
             }
         }
         Command::Bench {

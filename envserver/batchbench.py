@@ -1,0 +1,99 @@
+"""`envserver bench batch --agent PATH`: the cost of one env step in a batch of N, N = 1, 4, 16, 64.
+
+For each N it serves the Mock with `--num-envs N` (4×4 images, no time limit), measures the size
+of a real `step_batch` reply, starts `envserver echo` replying that many bytes, and runs
+`agent bench batch` against both: per env step, the batched step, the same steps one query each,
+and the bare Zenoh echo of a batch divided by N (what the transport alone costs per env step).
+Everything in one row comes from one run of the agent, interleaved in rounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import secrets
+import subprocess
+
+import numpy as np
+
+from envserver import procs, protocol
+from envserver.connection import Connection
+
+SIZES = (1, 4, 16, 64)
+HEADER = ["N", "batch µs/step", "one query each µs/step", "echo of a batch / N µs", "one-each / batch"]
+
+
+def _reply_bytes(prefix: str, endpoint: str, n: int) -> int:
+    """Bytes of a real `step_batch` reply over all N instances (then the leases are released)."""
+    insts = [Connection(f"{prefix}/{i}", [endpoint]) for i in range(n)]
+    batch = Connection(prefix, [endpoint])
+    try:
+        lease = insts[0].request("acquire", {"v": 1, "client": "sizer"})["lease"]
+        steps = []
+        for i, c in enumerate(insts):
+            c.request("acquire", {"v": 1, "client": "sizer"})
+            ep = c.request("reset", {"v": 1, "lease": lease, "rid": secrets.token_hex(4), "seed": i})["episode"]
+            action = {"dtype": "float32", "shape": [2], "data": np.zeros(2, np.float32).tobytes()}
+            steps.append({"i": i, "episode": ep, "t": 0, "action": action})
+        reply = batch.request("step_batch", {"v": 1, "lease": lease, "steps": steps})
+        for c in insts:
+            c.request("release", {"v": 1, "lease": lease})
+        return len(protocol.pack(reply))
+    finally:
+        for c in [*insts, batch]:
+            c.close()
+
+
+def measure(agent: str, n: int, batches: int) -> dict:
+    env_ep = f"tcp/127.0.0.1:{procs.free_port()}"
+    echo_ep = f"tcp/127.0.0.1:{procs.free_port()}"
+    prefix = f"rlbench/vec{n}"
+    serve = ["serve", "py_envs/Mock-v0", "--key", prefix, "--listen", env_ep, "--num-envs", str(n)]
+    server = procs.start([*serve, "--max-episode-steps", str(10**9)], stderr=subprocess.DEVNULL)
+    echo = None
+    try:
+        size = _reply_bytes(prefix, env_ep, n)
+        echo_args = ["echo", "--key", f"{prefix}-echo", "--reply-bytes", str(size), "--listen", echo_ep]
+        echo = procs.start(echo_args, stderr=subprocess.DEVNULL)
+        cmd = [agent, "bench", "batch", "--env", prefix, "--connect", env_ep, "--echo-key", f"{prefix}-echo"]
+        cmd += ["--echo-connect", echo_ep, "--batches", str(batches), "--json"]
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=True).stdout
+        lines = [line for line in out.splitlines() if line.strip().startswith("{")]
+        if not lines:
+            raise RuntimeError(f"{agent} printed no JSON line; its output was:\n{out}")
+        result = json.loads(lines[-1])
+        result["reply_bytes"] = size
+        return result
+    finally:
+        if echo is not None:
+            procs.stop(echo)
+        procs.stop(server)
+
+
+def row(m: dict) -> list[str]:
+    n = m["n"]
+    batch, single = m["batch"]["median_us"] / n, m["single"]["median_us"] / n
+    echo = m["zenoh_echo"]["median_us"] / n
+    return [str(n), f"{batch:.1f}", f"{single:.1f}", f"{echo:.1f}", f"{single / batch:.2f}"]
+
+
+def render(rows: list[list[str]], markdown: bool) -> str:
+    if markdown:
+        lines = ["| " + " | ".join(HEADER) + " |", "|" + "---:|" * len(HEADER)]
+        return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+    widths = [max(len(r[i]) for r in [HEADER, *rows]) for i in range(len(HEADER))]
+    return "\n".join("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in [HEADER, *rows])
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="envserver bench batch", description=__doc__.split("\n\n")[0])
+    p.add_argument("--agent", required=True, metavar="PATH", help="the Rust agent binary (target/release/agent)")
+    p.add_argument("--sizes", default=",".join(map(str, SIZES)), metavar="N,N,…", help="batch sizes (1,4,16,64)")
+    p.add_argument("--batches", type=int, default=500, metavar="K", help="timed batches per measurement (500)")
+    p.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    args = p.parse_args(argv)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    if any(n < 1 for n in sizes):
+        p.error("--sizes: every N must be at least 1")
+    print(render([row(measure(args.agent, n, args.batches)) for n in sizes], args.markdown))
+    return 0

@@ -1,0 +1,204 @@
+"""A vectorised server (`serve --num-envs N`, PROTOCOL.md §9): instances and the batched step."""
+
+from __future__ import annotations
+
+import secrets
+import time
+
+import numpy as np
+import pytest
+
+import mock_model as mm
+from conftest import array, f32, start_server
+from envserver import procs, protocol
+from envserver.connection import Connection
+from envserver.errors import ProtocolError
+
+N = 4
+
+
+@pytest.fixture(scope="module")
+def vec_server(tmp_path_factory):
+    record = tmp_path_factory.mktemp("record")
+    served = start_server("py_envs/Mock-v0", "--num-envs", str(N), "--record", str(record))
+    served.record = record
+    yield served
+    served.kill()
+    procs.stop(served.proc)
+
+
+@pytest.fixture
+def conns(vec_server):
+    """(batch connection, [instance connections]), closed after the test."""
+    made = [Connection(vec_server.prefix, [vec_server.endpoint])]
+    made += [Connection(f"{vec_server.prefix}/{i}", [vec_server.endpoint]) for i in range(N)]
+    yield made[0], made[1:]
+    for c in made:
+        c.close()
+
+
+def take_all(insts, client: str) -> str:
+    leases = {c.request("acquire", {"v": 1, "client": client})["lease"] for c in insts}
+    assert len(leases) == 1, "one client holds every instance under one token"
+    return leases.pop()
+
+
+def reset_all(insts, lease: str, seeds) -> list[int]:
+    eps = []
+    for c, s in zip(insts, seeds, strict=True):
+        eps.append(c.request("reset", {"v": 1, "lease": lease, "rid": secrets.token_hex(4), "seed": s})["episode"])
+    return eps
+
+
+def batch(b, lease, items) -> list[dict]:
+    steps = [{"i": i, "episode": e, "t": t, "action": a} for i, e, t, a in items]
+    return b.request("step_batch", {"v": 1, "lease": lease, "steps": steps})["results"]
+
+
+def release_all(insts, lease):
+    for c in insts:
+        c.request("release", {"v": 1, "lease": lease})
+
+
+def test_the_batch_spec_names_the_count_and_instances_serve_the_plain_spec(conns):
+    b, insts = conns
+    common = b.request("spec", {"v": 1})
+    assert common["metadata"]["num_envs"] == N
+    for c in insts:
+        one = c.request("spec", {"v": 1})
+        assert "num_envs" not in one["metadata"] and one["boot"] == common["boot"]
+        assert one["action_space"] == common["action_space"]
+        assert one["observation_space"] == common["observation_space"]
+
+
+def test_one_batch_steps_every_instance_as_its_own_step_would(conns):
+    b, insts = conns
+    lease = take_all(insts, "vec-a")
+    seeds = [11, 12, 13, 14]
+    eps = reset_all(insts, lease, seeds)
+    xs = [mm.start_x(s) for s in seeds]
+    actions = [(0.1 * i, -0.2) for i in range(N)]
+    for t in range(3):
+        results = batch(b, lease, [(i, eps[i], t, f32(*actions[i])) for i in range(N)])
+        assert [r["i"] for r in results] == list(range(N))
+        for i, r in enumerate(results):
+            assert r["error"] is None
+            xs[i], reward, terminated, _ = mm.step(xs[i], actions[i])
+            reply = r["reply"]
+            assert (reply["episode"], reply["t"]) == (eps[i], t + 1)
+            np.testing.assert_array_equal(array(reply["obs"]["vec"]), mm.vec(xs[i], t + 1))
+            assert reply["reward"] == reward and reply["terminated"] == terminated
+    for c, ep in zip(insts, eps, strict=True):
+        assert c.request("status", {"v": 1})["t"] == 3 and c.request("status", {"v": 1})["episode"] == ep
+    release_all(insts, lease)
+
+
+def test_a_repeated_batch_is_answered_from_the_caches_and_applied_once(conns):
+    b, insts = conns
+    lease = take_all(insts, "vec-b")
+    eps = reset_all(insts, lease, range(N))
+    items = [(i, eps[i], 0, f32(0.3, 0.3)) for i in range(N)]
+    first = batch(b, lease, items)
+    assert batch(b, lease, items) == first
+    # Instance 0 one step further, then a batch mixing the old t (stale) and the current one.
+    batch(b, lease, [(0, eps[0], 1, f32(0.0, 0.0))])
+    mixed = batch(b, lease, [(0, eps[0], 0, f32(0.3, 0.3)), (1, eps[1], 1, f32(0.0, 0.0))])
+    assert mixed[0]["reply"] is None and mixed[0]["error"]["code"] == "stale_step"
+    assert mixed[1]["error"] is None and mixed[1]["reply"]["t"] == 2
+    x = mm.step(mm.step(mm.start_x(1), (0.3, 0.3))[0], (0.0, 0.0))[0]
+    np.testing.assert_array_equal(array(mixed[1]["reply"]["obs"]["vec"]), mm.vec(x, 2))
+    release_all(insts, lease)
+
+
+def test_each_item_is_checked_on_its_own(conns):
+    b, insts = conns
+    lease = take_all(insts[:3], "vec-c")
+    other = insts[3].request("acquire", {"v": 1, "client": "vec-other"})["lease"]
+    eps = reset_all(insts[:3], lease, [1, 2, 3])
+    reset_all(insts[3:], other, [4])
+    wrong_shape = {"dtype": "float32", "shape": [3], "data": np.zeros(3, np.float32).tobytes()}
+    results = batch(
+        b,
+        lease,
+        [
+            (0, eps[0], 0, wrong_shape),
+            (1, eps[1], 0, f32(np.nan, 0)),
+            (2, eps[2], 0, f32(0.5, 0.5)),
+            (3, 1, 0, f32(0, 0)),
+        ],
+    )
+    codes = [r["error"]["code"] if r["error"] else None for r in results]
+    assert codes == ["shape_mismatch", "not_finite", None, "no_lease"]
+    statuses = [c.request("status", {"v": 1})["t"] for c in insts]
+    assert statuses == [0, 0, 1, 0], "refused items changed nothing, the accepted one stepped"
+    release_all(insts[:3], lease)
+    insts[3].request("release", {"v": 1, "lease": other})
+
+
+def test_a_malformed_batch_is_one_bad_request_and_changes_nothing(conns):
+    b, insts = conns
+    lease = take_all(insts, "vec-d")
+    eps = reset_all(insts, lease, range(N))
+    for items in (
+        [(0, eps[0], 0, f32(0, 0)), (0, eps[0], 0, f32(0, 0))],
+        [(1, eps[1], 0, f32(0, 0)), (N, 1, 0, f32(0, 0))],
+    ):
+        steps = [{"i": i, "episode": e, "t": t, "action": a} for i, e, t, a in items]
+        with pytest.raises(ProtocolError) as caught:
+            b.request("step_batch", {"v": 1, "lease": lease, "steps": steps})
+        assert caught.value.code == "bad_request"
+    with pytest.raises(ProtocolError) as caught:
+        b.request("step_batch", {"v": 1, "lease": lease, "steps": {"i": 0}})
+    assert caught.value.code == "bad_request"
+    assert [c.request("status", {"v": 1})["t"] for c in insts] == [0] * N
+    assert batch(b, lease, []) == []
+    release_all(insts, lease)
+
+
+def test_an_ended_instance_is_not_reset_automatically(conns):
+    b, insts = conns
+    lease = take_all(insts[:1], "vec-e")
+    (ep,) = reset_all(insts[:1], lease, [0])
+    t = 0
+    while True:
+        (r,) = batch(b, lease, [(0, ep, t, f32(1.0, 1.0))])
+        t += 1
+        if r["reply"]["terminated"] or r["reply"]["truncated"]:
+            break
+    (again,) = batch(b, lease, [(0, ep, t - 1, f32(1.0, 1.0))])
+    assert again == r, "the final step's retry is its cached reply"
+    (over,) = batch(b, lease, [(0, ep, t, f32(1.0, 1.0))])
+    assert over["error"]["code"] == "episode_over"
+    release_all(insts[:1], lease)
+
+
+def test_each_instance_records_to_its_own_directory(vec_server, conns):
+    b, insts = conns
+    lease = take_all(insts, "vec-f")
+    eps = reset_all(insts, lease, range(N))
+    batch(b, lease, [(i, eps[i], 0, f32(0.1, 0.1)) for i in range(N)])
+    release_all(insts, lease)  # a lease end files the episode
+    deadline = time.monotonic() + 10  # a writer thread files episodes
+    for i in range(N):
+        pattern = f"episode_*_{eps[i]:015d}.npz"
+        while not (files := sorted((vec_server.record / str(i)).glob(pattern))) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert len(files) == 1, f"instance {i}"
+        with np.load(files[0]) as z:
+            assert z["action"].shape == (1, 2)
+
+
+def test_num_envs_must_be_positive():
+    with pytest.raises(RuntimeError, match="exit code 2"):
+        start_server("py_envs/Mock-v0", "--num-envs", "0")
+
+
+def test_the_batch_reply_bytes_are_canonical():
+    from envserver.batch import Gather
+
+    step = protocol.encode(
+        protocol.StepReply(1, 1, {"a": 1}, -0.5, False, False, {"is_success": False}),
+    )
+    item = Gather.item(3, step, None)
+    expected = protocol.pack({"i": 3, "reply": protocol.unpack(step), "error": None})
+    assert item == expected
