@@ -5,8 +5,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 CARGO_FLAGS := --release --locked
 AGENT := target/release/agent
-# Debian packages needed at run time: headless EGL rendering for MuJoCo, a TTF font for the plots.
-APT_PACKAGES := libegl1 libgl1 libgles2 libglvnd0 fonts-dejavu-core
+# Debian packages needed at run time: headless EGL rendering for MuJoCo, a TTF font for the plots,
+# iproute2 (the many-hosts test puts router, env and agent in network namespaces), openssl (TLS test certificates).
+APT_PACKAGES := libegl1 libgl1 libgles2 libglvnd0 fonts-dejavu-core iproute2 openssl
 
 .PHONY: demo test setup apt venv build lint test-rust test-python bench clean
 

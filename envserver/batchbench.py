@@ -1,10 +1,15 @@
-"""`envserver bench batch --agent PATH`: the cost of one env step in a batch of N, N = 1, 4, 16, 64.
+"""`envserver bench batch --agent PATH`: the cost of one env step in a batch of N, N = 1, 4, 16, 64;
+and `envserver bench fleet --agent PATH`: transitions per second from 1, 2, 4 servers at once.
 
 For each N it serves the Mock with `--num-envs N` (4×4 images, no time limit), measures the size
 of a real `step_batch` reply, starts `envserver echo` replying that many bytes, and runs
 `agent bench batch` against both: per env step, the batched step, the same steps one query each,
 and the bare Zenoh echo of a batch divided by N (what the transport alone costs per env step).
 Everything in one row comes from one run of the agent, interleaved in rounds.
+
+`bench fleet` serves 4 Mocks whose step takes `--step-delay` seconds (an env with physics or a
+robot behind it: the case where more servers pay), and runs `agent bench fleet`, which steps 1, 2
+and 4 of them together and in turn.
 """
 
 from __future__ import annotations
@@ -77,12 +82,12 @@ def row(m: dict) -> list[str]:
     return [str(n), f"{batch:.1f}", f"{single:.1f}", f"{echo:.1f}", f"{single / batch:.2f}"]
 
 
-def render(rows: list[list[str]], markdown: bool) -> str:
+def render(rows: list[list[str]], markdown: bool, header: list[str] = HEADER) -> str:
     if markdown:
-        lines = ["| " + " | ".join(HEADER) + " |", "|" + "---:|" * len(HEADER)]
+        lines = ["| " + " | ".join(header) + " |", "|" + "---:|" * len(header)]
         return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
-    widths = [max(len(r[i]) for r in [HEADER, *rows]) for i in range(len(HEADER))]
-    return "\n".join("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in [HEADER, *rows])
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    return "\n".join("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in [header, *rows])
 
 
 def main(argv: list[str]) -> int:
@@ -96,4 +101,39 @@ def main(argv: list[str]) -> int:
     if any(n < 1 for n in sizes):
         p.error("--sizes: every N must be at least 1")
     print(render([row(measure(args.agent, n, args.batches)) for n in sizes], args.markdown))
+    return 0
+
+
+FLEET_HEADER = ["servers", "together steps/s", "in turn steps/s", "together vs 1 server"]
+
+
+def fleet_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="envserver bench fleet", description="Transitions/s from 1, 2, 4 servers at once.")
+    p.add_argument("--agent", required=True, metavar="PATH", help="the Rust agent binary (target/release/agent)")
+    p.add_argument("--step-delay", type=float, default=0.002, metavar="S", help="seconds per Mock step (0.002)")
+    p.add_argument("--steps", type=int, default=300, metavar="K", help="timed steps per server per size (300)")
+    p.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    args = p.parse_args(argv)
+    servers, keys, eps = [], [], []
+    try:
+        for k in range(4):
+            ep, key = f"tcp/127.0.0.1:{procs.free_port()}", f"rlbench/fleet{k}"
+            serve = ["serve", "py_envs/Mock-v0", "--key", key, "--listen", ep, "--max-episode-steps", str(10**9)]
+            serve += ["--env-kwargs", json.dumps({"step_delay_s": args.step_delay})]
+            servers.append(procs.start(serve, stderr=subprocess.DEVNULL))
+            keys.append(key)
+            eps.append(ep)
+        cmd = [args.agent, "bench", "fleet", "--envs", ",".join(keys), "--steps", str(args.steps), "--json"]
+        for ep in eps:
+            cmd += ["--connect", ep]
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=True).stdout
+        rows = json.loads([line for line in out.splitlines() if line.startswith("[")][-1])
+    finally:
+        for proc in servers:
+            procs.stop(proc)
+    base = rows[0]["together"]
+    table = [
+        [str(r["servers"]), f"{r['together']:.0f}", f"{r['in_turn']:.0f}", f"{r['together'] / base:.2f}"] for r in rows
+    ]
+    print(render(table, args.markdown, FLEET_HEADER))
     return 0

@@ -85,6 +85,15 @@ def parser() -> argparse.ArgumentParser:
     _add_zenoh(e, f"Zenoh endpoint(s) to listen on (repeatable; default {zconf.DEFAULT_ENDPOINT})")
     e.add_argument("--unix", metavar="PATH", help="also answer on this Unix socket (4-byte LE length framing)")
 
+    r = sub.add_parser(
+        "router",
+        help="a Zenoh router for many hosts",
+        description="Run a Zenoh session in router mode (schemas/zenoh/router.json5); env servers and agents on "
+        "other hosts connect to it with --zenoh-config schemas/zenoh/client.json5 --connect tcp/<this host>:7447.",
+    )
+    r.add_argument("--listen", action="append", required=True, metavar="EP", help="endpoint(s) to listen on")
+    r.add_argument("--zenoh-config", metavar="FILE", help="a router config replacing router.json5")
+
     b = sub.add_parser(
         "bench",
         help="measure round trips (`bench step`) or an env's own speed (`bench ENV`, `bench all`)",
@@ -92,7 +101,7 @@ def parser() -> argparse.ArgumentParser:
         "`bench ENV` / `bench all`: steps/s and ms per render of an env in-process "
         "(see `python -m envserver bench all --help`).",
     )
-    b.add_argument("what", help="`step`, `batch` (see `bench batch --help`), an env id, or `all`")
+    b.add_argument("what", help="`step`, `batch`, `fleet` (see `bench batch --help`), an env id, or `all`")
     b.add_argument("--steps", type=int, default=2000, metavar="N", help="round trips per measurement (2000)")
     b.add_argument("--agent", metavar="PATH", help="the Rust agent binary, to measure its client too")
     b.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -101,10 +110,10 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:2] == ["bench", "batch"]:
+    if argv[:2] in (["bench", "batch"], ["bench", "fleet"]):
         from envserver import batchbench
 
-        return batchbench.main(argv[2:])
+        return (batchbench.main if argv[1] == "batch" else batchbench.fleet_main)(argv[2:])
     if len(argv) >= 2 and argv[0] == "bench" and argv[1] != "step" and not argv[1].startswith("-"):
         from envserver import envbench
 
@@ -135,6 +144,10 @@ def main(argv: list[str] | None = None) -> int:
         from envserver.echo import echo
 
         return echo(args.key, args.reply_bytes, args.listen, args.connect, args.zenoh_config, args.unix)
+    if args.command == "router":
+        from envserver.router import router
+
+        return router(args.listen, args.zenoh_config)
     from envserver.bench import bench
 
     return bench(args.steps, args.agent, args.markdown)

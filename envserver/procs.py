@@ -16,15 +16,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start(args: list[str], ready: str = "envserver: ", timeout_s: float = 30.0, **popen) -> subprocess.Popen:
-    """`python -m envserver ARGS`, returned once it printed a line starting with `ready`.
+def start(
+    args: list[str], ready: str = "envserver: ", timeout_s: float = 30.0, wrap: list[str] = (), **popen
+) -> subprocess.Popen:
+    """`python -m envserver ARGS` (after `wrap`, e.g. `ip netns exec NS`), returned once it printed
+    a line starting with `ready`.
 
     stderr goes where the caller says (inherited by default); a process that exits or stays
     silent past `timeout_s` is killed and reported with its exit code.
     """
     env = {**os.environ, "PYTHONUNBUFFERED": "1", **popen.pop("env", {})}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "envserver", *args], stdout=subprocess.PIPE, text=True, env=env, **popen
+        [*wrap, sys.executable, "-m", "envserver", *args], stdout=subprocess.PIPE, text=True, env=env, **popen
     )
     deadline = time.monotonic() + timeout_s
     with selectors.DefaultSelector() as sel:

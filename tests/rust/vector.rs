@@ -63,3 +63,28 @@ fn an_item_the_server_refuses_fails_alone() {
     let err = VecEnv::connect(&plain.key, plain.client()).err().expect("refused");
     assert!(err.to_string().contains("--num-envs"), "{err}");
 }
+
+#[test]
+fn a_fleet_steps_several_servers_at_once() {
+    let slow = ["--env-kwargs", r#"{"step_delay_s": 0.3}"#];
+    let (a, b) =
+        (Server::start(MOCK, &unique_key("fleet-a"), &slow), Server::start(MOCK, &unique_key("fleet-b"), &slow));
+    let config = agent::env::ClientConfig { connect: vec![a.endpoint.clone(), b.endpoint.clone()], ..a.client() };
+    let mut fleet = agent::env::Fleet::connect(&[a.key.clone(), b.key.clone()], config).unwrap();
+    let resets = fleet.reset_all(&[Some(7), Some(8)]);
+    let mut models = [MockModel::reset(7, 2, 4, 4), MockModel::reset(8, 2, 4, 4)];
+    for (model, reset) in models.iter().zip(&resets) {
+        model.check_obs(&reset.as_ref().unwrap().obs);
+    }
+    let t0 = std::time::Instant::now();
+    // Given out of order: results come back in the order asked.
+    let results = fleet.step(vec![(1, action(&[0.2, 0.1])), (0, action(&[-0.4, 0.3]))]).unwrap();
+    let took = t0.elapsed();
+    models[1].step(&[0.2, 0.1]);
+    models[0].step(&[-0.4, 0.3]);
+    models[1].check_obs(&results[0].as_ref().unwrap().obs);
+    models[0].check_obs(&results[1].as_ref().unwrap().obs);
+    assert!(took < std::time::Duration::from_millis(550), "two 0.3 s steps took {took:?}: not in flight together");
+    let twice = fleet.step(vec![(0, action(&[0.0, 0.0])), (0, action(&[0.0, 0.0]))]);
+    assert!(twice.is_err(), "a server named twice in one step is refused");
+}

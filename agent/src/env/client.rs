@@ -172,7 +172,7 @@ impl AsyncZenohEnv {
         if !valid_client_id(&client_id) {
             return Err(EnvError::Usage(format!("client id {client_id:?} must match [A-Za-z0-9_.-]{{1,64}}")));
         }
-        let session = zenoh::open(config.zenoh()?).await?;
+        let session = open_session(&config).await?;
         Self::on_session(session, prefix, client_id, config).await
     }
 
@@ -378,6 +378,17 @@ impl Drop for AsyncZenohEnv {
             renew.abort();
         }
     }
+}
+
+/// A Zenoh session as `config` says, with a hint when nothing answers at its endpoints.
+pub(crate) async fn open_session(config: &ClientConfig) -> Result<Session, EnvError> {
+    zenoh::open(config.zenoh()?).await.map_err(|e| {
+        EnvError::Zenoh(format!(
+            "cannot open a Zenoh session connecting to {:?} ({e}); is the env server (peer mode) or \
+             the Zenoh router (client mode) running and reachable there?",
+            config.connect
+        ))
+    })
 }
 
 pub(crate) async fn wait_alive(req: &Requester, config: &ClientConfig) -> Result<(), EnvError> {

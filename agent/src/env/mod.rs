@@ -13,6 +13,7 @@
 mod client;
 mod config;
 mod error;
+mod fleet;
 mod ndarray;
 mod protocol;
 pub mod record;
@@ -23,6 +24,7 @@ mod vector;
 pub use client::{random_hex, valid_client_id, AsyncZenohEnv, Reset, ZenohEnv, MSGPACK};
 pub use config::{ClientConfig, DEFAULT_ENDPOINT, DEFAULT_ZENOH_CONFIG};
 pub use error::{EnvError, ErrorCode, ErrorReply};
+pub use fleet::Fleet;
 pub use ndarray::{DType, NdArray};
 pub use protocol::*;
 pub use space::{encode_f64, Space};

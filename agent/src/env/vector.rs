@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use tokio::runtime::Runtime;
 
-use super::client::{fetch_spec, random_hex, secs, wait_alive, AsyncZenohEnv, Requester};
+use super::client::{fetch_spec, open_session, random_hex, secs, wait_alive, AsyncZenohEnv, Requester};
 use super::{
     AcquireReply, BatchStep, ClientConfig, EnvError, EnvSpec, Reset, StepBatchReply, StepBatchRequest, StepReply,
     Value, PROTOCOL_VERSION,
@@ -37,7 +37,7 @@ impl VecEnv {
         let prefix = prefix.trim_end_matches('/').to_owned();
         let client_id = config.client_id.clone().unwrap_or_else(|| format!("agent-{}", random_hex(12)));
         let (envs, batch, spec, sub) = rt.block_on(async {
-            let session = zenoh::open(config.zenoh()?).await?;
+            let session = open_session(&config).await?;
             let (batch, sub) = Requester::watching(session.clone(), &prefix, config.retries).await?;
             wait_alive(&batch, &config).await?;
             let spec = fetch_spec(&batch, &config).await?;

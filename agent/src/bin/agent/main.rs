@@ -146,6 +146,24 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Transitions per second collected from several env servers at once (1, 2, 4 …), beside
+    /// the same servers stepped one after another.
+    Fleet {
+        #[command(flatten)]
+        conn: Conn,
+        /// The servers' key prefixes (comma-separated); --env is ignored.
+        #[arg(long, value_delimiter = ',', required = true)]
+        envs: Vec<String>,
+        /// Fleet sizes to measure, each at most the number of --envs.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+        counts: Vec<usize>,
+        /// Timed steps per server per measurement.
+        #[arg(long, default_value_t = 500)]
+        steps: usize,
+        /// Print one JSON line instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Training-update throughput (DDPG iteration with Q and V critic, TCN update) in candle,
     /// beside the identical PyTorch loop (scripts/bench_learn_torch.py) run in the same process tree.
     Learn {
@@ -315,6 +333,14 @@ fn run(cli: Cli) -> Result<(), EnvError> {
             match json {
                 true => println!("{}", serde_json::to_string(&result).expect("json")),
                 false => print!("{}", bench::table(&result)),
+            }
+        }
+        Command::Bench { which: BenchCommand::Fleet { conn, envs, counts, steps, json } } => {
+            let cfg = bench::fleet::FleetBenchConfig { envs, client: conn.config(), counts, steps };
+            let rows = bench::fleet::run(&cfg)?;
+            match json {
+                true => println!("{}", serde_json::to_string(&rows).expect("json")),
+                false => print!("{}", bench::fleet::table(&rows)),
             }
         }
         Command::Bench { which: BenchCommand::Batch { conn, echo_key, echo_connect, batches, warmup, json } } => {

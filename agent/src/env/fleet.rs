@@ -1,0 +1,85 @@
+//! Several env servers driven at once from one process (`agent bench fleet`): each step sends one
+//! query to every server and waits for all of them together, so K servers whose envs take time
+//! per step (physics, a robot) give about K times the transitions per second of one.
+//!
+//! Servers may be plain or instances of vectorised ones (`<prefix>/<i>`), on this host or behind a
+//! router; each keeps its own lease, episode and exactly-once state.
+
+use futures::future::join_all;
+use tokio::runtime::Runtime;
+
+use super::client::AsyncZenohEnv;
+use super::{ClientConfig, EnvError, EnvSpec, Reset, StepReply, Value};
+
+/// Env servers stepped together.
+pub struct Fleet {
+    envs: Vec<AsyncZenohEnv>,
+    rt: Runtime,
+}
+
+impl Fleet {
+    /// Connects to every prefix (all reachable through `config`'s endpoints).
+    pub fn connect(prefixes: &[String], config: ClientConfig) -> Result<Self, EnvError> {
+        if prefixes.is_empty() {
+            return Err(EnvError::Usage("a fleet needs at least one env prefix".into()));
+        }
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(|e| EnvError::Zenoh(format!("cannot start a tokio runtime: {e}")))?;
+        let envs = rt.block_on(join_all(prefixes.iter().map(|p| AsyncZenohEnv::connect(p, config.clone()))));
+        let envs = envs.into_iter().collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { envs, rt })
+    }
+
+    /// How many servers.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Whether there are none (never, once connected).
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// Server `i`'s spec.
+    pub fn spec(&self, i: usize) -> &EnvSpec {
+        self.envs[i].spec()
+    }
+
+    /// Resets every server at once, server `i` with `seeds[i]`.
+    pub fn reset_all(&mut self, seeds: &[Option<u64>]) -> Vec<Result<Reset, EnvError>> {
+        let resets = self.envs.iter_mut().zip(seeds).map(|(env, &seed)| env.reset(seed, None));
+        self.rt.block_on(join_all(resets))
+    }
+
+    /// Resets server `i`.
+    pub fn reset(&mut self, i: usize, seed: Option<u64>) -> Result<Reset, EnvError> {
+        let env = &mut self.envs[i];
+        self.rt.block_on(env.reset(seed, None))
+    }
+
+    /// One step of each named server, all in flight together; results in the order given.
+    pub fn step(&mut self, actions: Vec<(usize, Value)>) -> Result<Vec<Result<StepReply, EnvError>>, EnvError> {
+        let mut slots: Vec<Option<Value>> = vec![None; self.envs.len()];
+        let order: Vec<usize> = actions.iter().map(|(i, _)| *i).collect();
+        for (i, action) in actions {
+            let slot = slots.get_mut(i).ok_or_else(|| EnvError::Usage(format!("no server {i} of {}", order.len())))?;
+            if slot.replace(action).is_some() {
+                return Err(EnvError::Usage(format!("server {i} named twice in one fleet step")));
+            }
+        }
+        let steps = self.envs.iter_mut().zip(slots).filter_map(|(env, a)| a.map(|a| env.step(a)));
+        let mut by_server: Vec<Option<Result<StepReply, EnvError>>> = vec![];
+        let done = self.rt.block_on(join_all(steps));
+        let mut done = done.into_iter();
+        let mut named: Vec<usize> = order.clone();
+        named.sort_unstable();
+        by_server.resize_with(self.envs.len(), || None);
+        for i in named {
+            by_server[i] = done.next();
+        }
+        Ok(order.into_iter().map(|i| by_server[i].take().expect("one result per named server")).collect())
+    }
+}
