@@ -202,3 +202,39 @@ def test_the_batch_reply_bytes_are_canonical():
     item = Gather.item(3, step, None)
     expected = protocol.pack({"i": 3, "reply": protocol.unpack(step), "error": None})
     assert item == expected
+
+
+def test_malformed_batches_are_typed_errors_and_change_nothing(conns):
+    """500 random broken `step_batch` requests: never `internal`, never a step taken."""
+    b, insts = conns
+    lease = take_all(insts, "vec-fuzz")
+    eps = reset_all(insts, lease, range(N))
+    rng = np.random.default_rng(0)
+    junk = [None, True, -1, 2**64 - 1, 1.5, "x", b"\x00", [], {}, {"i": 0}, [[0]], float("nan")]
+    good = {"i": 0, "episode": eps[0], "t": 0, "action": f32(9.0, 0.0)}  # out of bounds: refused per item
+    codes = {}
+    for k in range(500):
+        kind = k % 5
+        if kind == 0:
+            payload = rng.bytes(int(rng.integers(1, 64)))
+        else:
+            steps = [dict(good) for _ in range(int(rng.integers(1, 4)))]
+            item = steps[int(rng.integers(len(steps)))]
+            field = ["i", "episode", "t", "action"][int(rng.integers(4))]
+            item[field] = junk[int(rng.integers(len(junk)))]
+            wire = {"v": 1, "lease": lease, "steps": steps}
+            if kind == 4:
+                wire["steps"] = junk[int(rng.integers(len(junk)))]
+            payload = protocol.pack(wire)
+        try:
+            results = b.request_bytes("step_batch", payload)["results"]
+            got = [r["error"]["code"] for r in results]
+        except ProtocolError as exc:
+            got = [exc.code]
+        for code in got:
+            codes[code] = codes.get(code, 0) + 1
+    print("step_batch fuzz codes:", codes)
+    assert "internal" not in codes, codes
+    assert set(codes) <= {"bad_request", "out_of_bounds", "dtype_mismatch", "shape_mismatch", "stale_step"}, codes
+    assert [c.request("status", {"v": 1})["t"] for c in insts] == [0] * N, "nothing was stepped"
+    release_all(insts, lease)
