@@ -37,7 +37,9 @@ class Watchdog:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=2)
+        # A server whose other instance failed to start stops this one before it ever started.
+        if self._thread.is_alive():
+            self._thread.join(timeout=2)
 
     def _loop(self) -> None:
         while not self._stop.wait(self._tick):

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
-AGENT=target/release/agent
+AGENT=${AGENT:-target/release/agent}
 OUT=runs/cheetah
 EPISODES=${EPISODES:-40}
 PORT=${PORT:-7620}

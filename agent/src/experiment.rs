@@ -1,7 +1,9 @@
 //! Experiments: every method of a config × every seed, each run an `agent train` process in
 //! `OUT/<method>/seed<k>/`, as many at once as there are env keys (one run per env server at a
-//! time). With `--resume` finished runs are skipped and unfinished ones continue from their
-//! checkpoints, so a long experiment goes in chunks.
+//! time). With `--resume` finished runs (every episode in the CSV) are skipped and unfinished
+//! ones continue from their checkpoints, so a long experiment goes in chunks. Checkpoints stay
+//! on the machine that wrote them; an unfinished run without one starts over, its partial CSV
+//! and log kept beside it as `*.abandoned-<unix>`.
 //!
 //! ```toml
 //! out = "results/baxter/table1"
@@ -188,9 +190,33 @@ impl RunSpec {
         (std::io::BufReader::new(f).lines().count() as u64).saturating_sub(1)
     }
 
-    /// Finished: every episode in the CSV and a final checkpoint.
+    /// Finished: every episode in the CSV. The CSV is the committed evidence; checkpoints
+    /// (networks, replay buffer) are not committed, so a finished run in a fresh clone has none.
     pub fn finished(&self) -> bool {
-        self.episodes_done() >= self.episodes && crate::train::latest_checkpoint(&self.dir).is_some()
+        self.episodes_done() >= self.episodes
+    }
+
+    /// Started but cut off with no checkpoint to continue from (it ran on another machine, or
+    /// before its first checkpoint): `--resume` must start it over.
+    pub fn orphaned(&self) -> bool {
+        let done = self.episodes_done();
+        done > 0 && done < self.episodes && crate::train::latest_checkpoint(&self.dir).is_none()
+    }
+
+    /// Moves an orphaned run's CSV and log aside as `metrics.csv.abandoned-<unix>` and
+    /// `log.txt.abandoned-<unix>` (kept as evidence, never overwritten) so the run starts over.
+    pub fn set_aside(&self) -> std::io::Result<Vec<PathBuf>> {
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let mut moved = Vec::new();
+        for name in ["metrics.csv", "log.txt"] {
+            let from = self.dir.join(name);
+            if from.exists() {
+                let to = self.dir.join(format!("{name}.abandoned-{now}"));
+                std::fs::rename(&from, &to)?;
+                moved.push(to);
+            }
+        }
+        Ok(moved)
     }
 }
 
@@ -431,6 +457,16 @@ fn run_one(r: &RunSpec, bin: &Path, key: &str, connect: &[String], resume: bool)
         return outcome("skipped".into());
     }
     let result = (|| -> std::io::Result<std::process::ExitStatus> {
+        if resume && r.orphaned() {
+            let moved = r.set_aside()?;
+            eprintln!(
+                "{} seed {}: {} episodes but no checkpoint to continue from; starting it over ({} kept)",
+                r.method,
+                r.seed,
+                r.episodes_done(),
+                moved.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+            );
+        }
         std::fs::create_dir_all(&r.dir)?;
         let flags = r.dir.join("train.toml");
         std::fs::write(&flags, toml::to_string(&r.flags).map_err(std::io::Error::other)?)?;

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mock_model as mm
-from conftest import array, f32, start_server
+from conftest import array, f32, running, start_server
 from envserver import procs, protocol
 from envserver.connection import Connection
 from envserver.errors import ProtocolError
@@ -191,6 +191,40 @@ def test_each_instance_records_to_its_own_directory(vec_server, conns):
 def test_num_envs_must_be_positive():
     with pytest.raises(RuntimeError, match="exit code 2"):
         start_server("py_envs/Mock-v0", "--num-envs", "0")
+
+
+def test_a_batch_is_answered_within_step_s_even_behind_a_slow_step():
+    # Steps take 2 s against a 0.4 s bound. The first batch's items time out through the
+    # watchdogs; its retry queues behind the running steps, where no watchdog looks: the batch's
+    # own deadline answers it. Once the steps are done the retry gets them, applied once.
+    with running("py_envs/Mock-v0", "--num-envs", "2", "--step-timeout", "0.4", kwargs={"step_delay_s": 2.0}) as s:
+        b = Connection(s.prefix, [s.endpoint])
+        insts = [Connection(f"{s.prefix}/{i}", [s.endpoint]) for i in range(2)]
+        try:
+            lease = take_all(insts, "vec-slow")
+            eps = reset_all(insts, lease, [1, 2])
+            items = [(i, eps[i], 0, f32(0.1, 0.1)) for i in range(2)]
+            for _ in range(2):
+                start = time.monotonic()
+                results = batch(b, lease, items)
+                took = time.monotonic() - start
+                assert [r["error"]["code"] for r in results] == ["timeout", "timeout"]
+                assert 0.35 < took < 0.8, took
+            time.sleep(2.0)
+            results = batch(b, lease, items)
+            assert [(r["reply"]["episode"], r["reply"]["t"]) for r in results] == [(eps[0], 1), (eps[1], 1)]
+            assert [c.request("status", {"v": 1})["t"] for c in insts] == [1, 1], "each step applied once"
+        finally:
+            for c in [b, *insts]:
+                c.close()
+
+
+def test_an_instance_that_cannot_start_stops_the_server_cleanly(tmp_path):
+    # Instance 1 cannot make its recording directory while instance 0 starts fine: the server
+    # exits with its startup code, not a traceback from stopping what never started.
+    (tmp_path / "1").write_text("not a directory")
+    with pytest.raises(RuntimeError, match="exit code 2"):
+        start_server("py_envs/Mock-v0", "--num-envs", "2", "--record", str(tmp_path))
 
 
 def test_the_batch_reply_bytes_are_canonical():

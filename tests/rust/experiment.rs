@@ -85,6 +85,39 @@ horizon = 2
     let resumed = experiment(&file, true);
     assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
     assert_eq!(String::from_utf8_lossy(&resumed.stdout).matches(": skipped").count(), 4);
+
+    // A fresh clone holds the CSVs but no checkpoints: finished runs are still finished, and a
+    // cut-off one starts over with its partial CSV kept beside it, never overwritten.
+    for method in ["ou", "trajopt-h2"] {
+        for seed in [0, 1] {
+            std::fs::remove_dir_all(out.join(method).join(format!("seed{seed}/checkpoint"))).unwrap();
+        }
+    }
+    let cut = out.join("ou/seed1");
+    let whole = std::fs::read_to_string(cut.join("metrics.csv")).unwrap();
+    let partial: String = whole.lines().take(3).map(|l| format!("{l}\n")).collect();
+    std::fs::write(cut.join("metrics.csv"), &partial).unwrap();
+    let again = experiment(&file, true);
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    let stdout = String::from_utf8_lossy(&again.stdout);
+    assert_eq!(stdout.matches(": skipped").count(), 3, "{stdout}");
+    assert!(stdout.contains("ou seed 1: done"), "{stdout}");
+    let kept: Vec<_> = std::fs::read_dir(&cut)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.starts_with("metrics.csv.abandoned-"))
+        .collect();
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    assert_eq!(std::fs::read_to_string(cut.join(&kept[0])).unwrap(), partial);
+    // The same seed from scratch: the same run as before, episode for episode.
+    let returns_of = |text: &str| -> Vec<(u64, f64)> {
+        csv::Reader::from_reader(text.as_bytes())
+            .deserialize::<agent::train::EpisodeMetrics>()
+            .map(|r| r.map(|r| (r.episode, r.explore_return)).unwrap())
+            .collect()
+    };
+    let rerun = std::fs::read_to_string(cut.join("metrics.csv")).unwrap();
+    assert_eq!(returns_of(&rerun), returns_of(&whole));
     std::fs::remove_dir_all(tmp).unwrap();
 }
 

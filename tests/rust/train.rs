@@ -92,6 +92,15 @@ fn a_run_killed_with_sigkill_resumes_at_its_checkpoint_and_ends_as_an_uninterrup
     eprintln!("train: the dead agent's lease was dropped {:?} after the kill", killed.elapsed());
     let at_kill = rows_of(&cut.join("metrics.csv")).len();
     assert!((5..8).contains(&at_kill), "killed after {at_kill} episodes");
+    // The CSV without its checkpoint (a fresh clone): --resume refuses rather than start over.
+    let orphan = tmp.join("orphan");
+    std::fs::create_dir_all(&orphan).unwrap();
+    std::fs::copy(cut.join("metrics.csv"), orphan.join("metrics.csv")).unwrap();
+    let csv_before = std::fs::read(orphan.join("metrics.csv")).unwrap();
+    let orphaned = train_cmd(&server, &orphan, &["--resume"]).stderr(std::process::Stdio::piped()).output().unwrap();
+    assert!(!orphaned.status.success());
+    assert!(String::from_utf8_lossy(&orphaned.stderr).contains("no checkpoint"), "{orphaned:?}");
+    assert_eq!(std::fs::read(orphan.join("metrics.csv")).unwrap(), csv_before, "the CSV is untouched");
     let refused = train_cmd(&server, &cut, &[]).status().unwrap();
     assert!(!refused.success(), "a second run into the same --out without --resume is refused");
     let resumed = train_cmd(&server, &cut, &["--resume"]).output().unwrap();

@@ -71,7 +71,8 @@ fn a_fleet_steps_several_servers_at_once() {
         (Server::start(MOCK, &unique_key("fleet-a"), &slow), Server::start(MOCK, &unique_key("fleet-b"), &slow));
     let config = agent::env::ClientConfig { connect: vec![a.endpoint.clone(), b.endpoint.clone()], ..a.client() };
     let mut fleet = agent::env::Fleet::connect(&[a.key.clone(), b.key.clone()], config).unwrap();
-    let resets = fleet.reset_all(&[Some(7), Some(8)]);
+    assert!(fleet.reset_all(&[Some(7)]).is_err(), "one seed per server");
+    let resets = fleet.reset_all(&[Some(7), Some(8)]).unwrap();
     let mut models = [MockModel::reset(7, 2, 4, 4), MockModel::reset(8, 2, 4, 4)];
     for (model, reset) in models.iter().zip(&resets) {
         model.check_obs(&reset.as_ref().unwrap().obs);

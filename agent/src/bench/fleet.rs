@@ -39,7 +39,7 @@ pub fn run(cfg: &FleetBenchConfig) -> Result<Vec<FleetRow>, EnvError> {
     }
     let mut fleet = Fleet::connect(&cfg.envs, cfg.client.clone())?;
     let actions: Vec<Value> = (0..fleet.len()).map(|i| fleet.spec(i).action_space.sample(&mut rand::rng())).collect();
-    for (i, r) in fleet.reset_all(&vec![Some(0); fleet.len()]).into_iter().enumerate() {
+    for (i, r) in fleet.reset_all(&vec![Some(0); fleet.len()])?.into_iter().enumerate() {
         r.map_err(|e| EnvError::Usage(format!("server {i}: {e}")))?;
     }
     let mut rows = Vec::new();

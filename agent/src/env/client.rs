@@ -333,18 +333,29 @@ impl AsyncZenohEnv {
     }
 
     /// Waits until the server is up again (after [`EnvError::ServerGone`]) and refetches the spec.
-    /// Returns whether the server restarted (new boot id): then the lease and the episode are gone.
+    /// Returns whether the episode was lost: the server restarted (new boot id), or it is the same
+    /// server but it dropped this client's lease meanwhile (a network blip long enough for the
+    /// server to see this client's liveliness token vanish ends its lease and episode). Then the
+    /// lease and the episode are forgotten here too. Otherwise the lease renewal, which stops when
+    /// the server goes away, is started again.
     pub async fn wait_for_server(&mut self, timeout: Duration) -> Result<bool, EnvError> {
         let config = ClientConfig { connect_timeout: timeout, ..self.config.clone() };
         wait_alive(&self.req, &config).await?;
         let spec = fetch_spec(&self.req, &self.config).await?;
         let restarted = spec.boot != self.spec.boot;
-        if restarted {
+        self.spec = spec;
+        let lost = restarted || {
+            let status = self.status().await?;
+            let ours = status.holder.as_deref() == Some(self.client_id.as_str());
+            self.lease().is_some() && (!ours || status.episode != self.episode)
+        };
+        if lost {
             self.forget_lease();
             self.episode = None;
+        } else if self.lease().is_some() && self.renew.as_ref().is_none_or(|h| h.is_finished()) {
+            self.acquire().await?;
         }
-        self.spec = spec;
-        Ok(restarted)
+        Ok(lost)
     }
 
     /// Sends raw bytes to `<prefix>/<verb>` and returns the reply's raw bytes: for protocol

@@ -48,10 +48,17 @@ impl Fleet {
         self.envs[i].spec()
     }
 
-    /// Resets every server at once, server `i` with `seeds[i]`.
-    pub fn reset_all(&mut self, seeds: &[Option<u64>]) -> Vec<Result<Reset, EnvError>> {
+    /// Resets every server at once, server `i` with `seeds[i]` (one seed per server).
+    pub fn reset_all(&mut self, seeds: &[Option<u64>]) -> Result<Vec<Result<Reset, EnvError>>, EnvError> {
+        if seeds.len() != self.envs.len() {
+            return Err(EnvError::Usage(format!(
+                "{} seeds for {} servers; give one per server",
+                seeds.len(),
+                self.envs.len()
+            )));
+        }
         let resets = self.envs.iter_mut().zip(seeds).map(|(env, &seed)| env.reset(seed, None));
-        self.rt.block_on(join_all(resets))
+        Ok(self.rt.block_on(join_all(resets)))
     }
 
     /// Resets server `i`.
@@ -65,7 +72,8 @@ impl Fleet {
         let mut slots: Vec<Option<Value>> = vec![None; self.envs.len()];
         let order: Vec<usize> = actions.iter().map(|(i, _)| *i).collect();
         for (i, action) in actions {
-            let slot = slots.get_mut(i).ok_or_else(|| EnvError::Usage(format!("no server {i} of {}", order.len())))?;
+            let slot =
+                slots.get_mut(i).ok_or_else(|| EnvError::Usage(format!("no server {i} of {}", self.envs.len())))?;
             if slot.replace(action).is_some() {
                 return Err(EnvError::Usage(format!("server {i} named twice in one fleet step")));
             }

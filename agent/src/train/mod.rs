@@ -393,6 +393,7 @@ impl Trainer {
     /// One episode of the deterministic actor from a reset with `seed`: its return and success.
     /// With [`Trainer::set_reconnect`], an episode cut off by a restarted server is run again.
     pub fn policy_episode(&mut self, seed: u64) -> Result<(f64, bool), TrainError> {
+        let mut first = None;
         loop {
             let mut total = 0.0;
             match self.run_policy(seed, |_, _, _, step| {
@@ -400,7 +401,9 @@ impl Trainer {
                 Ok(())
             }) {
                 Ok(last) => return Ok((total, last.is_success())),
-                Err(TrainError::Env(e)) if self.recover(&e)? != reconnect::Recovery::Failed => continue,
+                Err(TrainError::Env(e)) if self.recover_within(&e, &mut first)? != reconnect::Recovery::Failed => {
+                    continue
+                }
                 Err(e) => return Err(e),
             }
         }

@@ -1,10 +1,15 @@
 //! Training through an env server that dies (`agent train --reconnect SECONDS`).
 //!
 //! When the server's liveliness token vanishes (or a request goes unanswered), the trainer waits
-//! for the server to come back instead of stopping. What happens next depends on the boot id:
-//! - the same boot (a network blip): the unanswered request is sent again; the protocol's
-//!   exactly-once rules make a repeated reset or step safe;
-//! - a new boot (a restart): the episode died with the server. The transitions already received
+//! for the server to come back instead of stopping. What happens next depends on the boot id and
+//! on whether the server still holds this client's lease and episode:
+//! - the same boot, lease and episode (a short network blip): the unanswered request is sent
+//!   again; the protocol's exactly-once rules make a repeated step safe (the server answers a
+//!   repeated `(episode, t)` from its cache). A repeated reset starts one more episode, which
+//!   loses nothing. A server that stays alive but answers nothing for the whole `--reconnect`
+//!   wait (a hung env) stops training with an error instead of being retried for ever;
+//! - a new boot (a restart), or the same server that dropped the lease (a blip long enough for
+//!   it to see this client's token vanish): the episode is gone. The transitions already received
 //!   are kept, the last one marked truncated (the episode was cut off, not ended, so it
 //!   bootstraps), and the episode's row says `termination = "interrupted"`. Training and
 //!   evaluation go on against the new server, so the replay buffer loses and repeats nothing.
@@ -16,7 +21,7 @@
 use std::time::{Duration, Instant};
 
 use super::{TrainError, Trainer};
-use crate::env::{EnvError, Reset, StepReply, Value};
+use crate::env::{EnvError, ErrorCode, Reset, StepReply, Value};
 
 /// What became of the server after a failed request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,17 +65,38 @@ impl Trainer {
                 "the env server back at {prefix} serves other spaces than before; stop it and serve the run's env"
             )));
         }
-        let how = if restarted { "restarted; its episode is lost, training goes on" } else { "the same server" };
+        let how = if restarted {
+            "restarted or dropped this agent's lease; its episode is lost, training goes on"
+        } else {
+            "the same server"
+        };
         eprintln!("agent: env server {prefix} back after {:.1} s ({how})", since.elapsed().as_secs_f64());
         Ok(if restarted { Recovery::Restarted } else { Recovery::Same })
     }
 
+    /// `recover`, but a server that keeps coming back as `Same` without ever answering (alive,
+    /// yet hung) fails once the `--reconnect` wait has passed since `first` failure.
+    pub(super) fn recover_within(&mut self, e: &EnvError, first: &mut Option<Instant>) -> Result<Recovery, TrainError> {
+        let since = *first.get_or_insert_with(Instant::now);
+        let how = self.recover(e)?;
+        let wait = self.reconnect.unwrap_or_default();
+        if how == Recovery::Same && since.elapsed() > wait {
+            return Err(TrainError::Config(format!(
+                "env server {} is alive but has answered nothing for {:.0} s ({e}); check the env (a hung step or render), restart it and continue with --resume",
+                self.env.inner().prefix(),
+                since.elapsed().as_secs_f64()
+            )));
+        }
+        Ok(how)
+    }
+
     /// Resets with `seed`, waiting through lost servers.
     pub(super) fn reset_env(&mut self, seed: u64) -> Result<Reset, TrainError> {
+        let mut first = None;
         loop {
             match self.env.reset(Some(seed)) {
                 Ok(r) => return Ok(r),
-                Err(e) if self.recover(&e)? != Recovery::Failed => continue,
+                Err(e) if self.recover_within(&e, &mut first)? != Recovery::Failed => continue,
                 Err(e) => return Err(e.into()),
             }
         }
@@ -78,10 +104,15 @@ impl Trainer {
 
     /// Steps with `action`; `None` when a restarted server took the episode with it.
     pub(super) fn step_env(&mut self, action: &Value) -> Result<Option<StepReply>, TrainError> {
+        let mut first = None;
         loop {
             match self.env.step(action.clone()) {
                 Ok(s) => return Ok(Some(s)),
-                Err(e) => match self.recover(&e)? {
+                // The lease went between the check in `recover` and the repeated step.
+                Err(e) if first.is_some() && matches!(e.code(), Some(ErrorCode::NoLease | ErrorCode::NotReset)) => {
+                    return Ok(None)
+                }
+                Err(e) => match self.recover_within(&e, &mut first)? {
                     Recovery::Same => continue,
                     Recovery::Restarted => return Ok(None),
                     Recovery::Failed => return Err(e.into()),

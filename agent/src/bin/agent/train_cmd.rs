@@ -285,6 +285,15 @@ pub fn train(a: TrainArgs) -> Result<(), String> {
             out.display()
         ));
     }
+    let rows = std::fs::read_to_string(&csv_path).map_or(0, |t| t.lines().count().saturating_sub(1));
+    if a.resume && checkpoint.is_none() && rows > 0 {
+        // Starting over would overwrite the CSV: results must never be lost to a flag.
+        return Err(format!(
+            "--resume: {} holds {rows} episodes but {} has no checkpoint to continue from (checkpoints stay on the machine that wrote them); move metrics.csv away to start the run over",
+            csv_path.display(),
+            out.display()
+        ));
+    }
     if let (true, Ok(text)) = (a.resume, std::fs::read_to_string(&run_path)) {
         let stored: TrainArgs = serde_json::from_str(&text).map_err(|e| csv_err(&run_path, e))?;
         if comparable(&stored) != comparable(&a) {
