@@ -458,12 +458,12 @@ fn run_one(r: &RunSpec, bin: &Path, key: &str, connect: &[String], resume: bool)
     }
     let result = (|| -> std::io::Result<std::process::ExitStatus> {
         if resume && r.orphaned() {
+            let done = r.episodes_done();
             let moved = r.set_aside()?;
             eprintln!(
-                "{} seed {}: {} episodes but no checkpoint to continue from; starting it over ({} kept)",
+                "{} seed {}: {done} episodes but no checkpoint to continue from; starting it over ({} kept)",
                 r.method,
                 r.seed,
-                r.episodes_done(),
                 moved.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
             );
         }
