@@ -17,7 +17,7 @@ from envserver import cli, procs, zconf
 def test_every_flag_has_a_help_text():
     top = cli.parser()
     commands = next(a for a in top._actions if a.dest == "command").choices
-    assert set(commands) == {"serve", "echo", "bench"}
+    assert set(commands) == {"serve", "echo", "bench", "router"}
     for name, sub in commands.items():
         for action in sub._actions:
             assert action.help, f"{name} {action.option_strings or action.dest} has no help"
@@ -36,7 +36,10 @@ def test_every_flag_has_a_help_text():
         "--step-timeout",
         "--clip-actions",
         "--max-request-bytes",
+        "--num-envs",
     }
+    router_flags = {s for a in commands["router"]._actions for s in a.option_strings}
+    assert router_flags >= {"--listen", "--zenoh-config"}
 
 
 @pytest.mark.parametrize("flag", ["--lease-ttl", "--reset-timeout", "--step-timeout"])
