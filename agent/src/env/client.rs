@@ -344,10 +344,12 @@ impl AsyncZenohEnv {
         let spec = fetch_spec(&self.req, &self.config).await?;
         let restarted = spec.boot != self.spec.boot;
         self.spec = spec;
+        // Between episodes nothing can be lost; within one, it is gone when the server no longer
+        // holds it for us (or our renewal already gave the lease up).
         let lost = restarted || {
             let status = self.status().await?;
             let ours = status.holder.as_deref() == Some(self.client_id.as_str());
-            self.lease().is_some() && (!ours || status.episode != self.episode)
+            self.episode.is_some() && (self.lease().is_none() || !ours || status.episode != self.episode)
         };
         if lost {
             self.forget_lease();
