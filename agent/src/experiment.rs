@@ -24,7 +24,6 @@
 //! ```
 
 use std::collections::VecDeque;
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -186,8 +185,7 @@ pub struct RunSpec {
 impl RunSpec {
     /// Rows in its metrics CSV so far (episodes finished).
     pub fn episodes_done(&self) -> u64 {
-        let Ok(f) = std::fs::File::open(self.dir.join("metrics.csv")) else { return 0 };
-        (std::io::BufReader::new(f).lines().count() as u64).saturating_sub(1)
+        crate::train::metrics_rows(&self.dir.join("metrics.csv"))
     }
 
     /// Finished: every episode in the CSV. The CSV is the committed evidence; checkpoints

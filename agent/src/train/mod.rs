@@ -20,7 +20,7 @@ use candle_core::{Device, Tensor};
 pub use diagnose::{Diagnosis, Group, Outcome, TraceStep};
 pub use encoder::Encoder;
 use encoder::{probe_latent, Stacked};
-pub use resume::{latest_checkpoint, CHECKPOINT_DIR};
+pub use resume::{latest_checkpoint, metrics_rows, CHECKPOINT_DIR};
 
 use crate::ddpg::{Ddpg, DdpgConfig};
 use crate::dynamics::{Dynamics, DynamicsConfig};

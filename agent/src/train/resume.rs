@@ -25,6 +25,12 @@ pub fn latest_checkpoint(out: &Path) -> Option<PathBuf> {
     done(out.join(CHECKPOINT_DIR)).or_else(|| done(out.join(format!("{CHECKPOINT_DIR}.old"))))
 }
 
+/// Data rows of a metrics CSV (episodes recorded); 0 when it does not exist.
+pub fn metrics_rows(csv: &Path) -> u64 {
+    let Ok(f) = std::fs::File::open(csv) else { return 0 };
+    (std::io::BufRead::lines(std::io::BufReader::new(f)).count() as u64).saturating_sub(1)
+}
+
 #[derive(serde::Serialize, serde::Deserialize)]
 struct State {
     progress: Progress,

@@ -285,7 +285,7 @@ pub fn train(a: TrainArgs) -> Result<(), String> {
             out.display()
         ));
     }
-    let rows = std::fs::read_to_string(&csv_path).map_or(0, |t| t.lines().count().saturating_sub(1));
+    let rows = agent::train::metrics_rows(&csv_path);
     if a.resume && checkpoint.is_none() && rows > 0 {
         // Starting over would overwrite the CSV: results must never be lost to a flag.
         return Err(format!(
