@@ -26,8 +26,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use agent::report::{
-    aggregate, best_window, final_returns, load, plot, render_rgb, report_dir, summarize, t_975, Column, PlotOptions,
-    ReportError, ReportOptions, SavGol, SuccessColumn, SuccessOptions, SuccessTable,
+    aggregate, best_window, blocks, final_returns, load, plot, render_rgb, report_dir, summarize, t_975, Column,
+    PlotOptions, ReportError, ReportOptions, ReturnOptions, ReturnTable, SavGol, SuccessColumn, SuccessOptions,
+    SuccessTable,
 };
 
 /// A fresh directory under the system temp dir, removed on drop.
@@ -403,6 +404,54 @@ fn report_dir_writes_figure_and_table() {
     assert_eq!(names(&report.final_eval, |f| &f.method), ["h3", "ou"]);
     let text = report.to_text();
     assert!(text.contains("final eval_return (last 10 episodes)"), "{text}");
+    let returns = fs::read_to_string(&report.returns_markdown).expect("returns.md");
+    assert_eq!(
+        (report.returns_markdown.clone(), returns.clone()),
+        (tmp.0.join("returns.md"), report.returns.to_markdown())
+    );
+    assert!(text.contains(&returns), "{text}");
     // The report's own outputs are not mistaken for runs when the directory is loaded again.
     assert_eq!(load(&tmp.0).expect("reload").methods.len(), 2);
+}
+
+fn rows(n: usize, explore: impl Fn(usize) -> f64, eval: f64) -> Vec<Row> {
+    (0..n).map(|k| Row { explore_return: explore(k), eval_return: eval, ..Row::default() }).collect()
+}
+
+#[test]
+fn return_blocks_split_the_longest_run_evenly() {
+    let spans = |n, k| blocks(n, k).iter().map(|b| (b.start, b.end)).collect::<Vec<_>>();
+    assert_eq!(spans(30, 3), [(0, 10), (10, 20), (20, 30)]);
+    assert_eq!(spans(10, 3), [(0, 3), (3, 6), (6, 10)]);
+    assert_eq!(spans(2, 3), [(0, 1), (1, 2)]);
+    assert_eq!(blocks(30, 3)[1].label(), "11–20");
+}
+
+#[test]
+fn return_table_matches_hand_means() {
+    let tmp = TempDir::new("returns");
+    // a: explore_return k and 2k over 30 episodes (k from 0): block means 4.5 | 9, 14.5 | 29,
+    // 24.5 | 49 -> 6.75 ± 2.25, 21.75 ± 7.25, 36.75 ± 12.25 (np.std); eval 100 and 50 -> 75 ± 25.
+    write_run(&tmp.0.join("a").join("seed0"), &rows(30, |k| k as f64, 100.0));
+    write_run(&tmp.0.join("a").join("seed1"), &rows(30, |k| 2.0 * k as f64, 50.0));
+    // b: 1 over 30 episodes and 3 over 15: 2 ± 1, 2 ± 1 (seed1 has 10..15), then seed0 alone 1 ± 0.
+    write_run(&tmp.0.join("b").join("seed0"), &rows(30, |_| 1.0, 0.0));
+    write_run(&tmp.0.join("b").join("seed1"), &rows(15, |_| 3.0, 0.0));
+    let exp = load(&tmp.0).expect("load");
+    let t = ReturnTable::compute(&exp, &ReturnOptions::default()).expect("table");
+    let (a, b) = (&t.rows[0], &t.rows[1]);
+    let got = |cells: &[agent::report::ReturnCell]| cells.iter().map(|c| (c.mean, c.std, c.runs)).collect::<Vec<_>>();
+    assert_eq!(got(&a.explore), [(6.75, 2.25, 2), (21.75, 7.25, 2), (36.75, 12.25, 2)]);
+    assert_eq!(got(&a.eval), [(75.0, 25.0, 2); 3]);
+    assert_eq!(got(&b.explore), [(2.0, 1.0, 2), (2.0, 1.0, 2), (1.0, 0.0, 1)]);
+    let md = t.to_markdown();
+    assert!(
+        md.starts_with("| Method | Runs | exploration 1–10 | exploration 11–20 | exploration 21–30 | policy 1–10 |"),
+        "{md}"
+    );
+    assert!(md.contains("| a | 2 | 6.8 ± 2.2 | 21.8 ± 7.2 | 36.8 ± 12.2 | 75.0 ± 25.0 |"), "{md}");
+    assert!(md.contains("| b | 2 | 2.0 ± 1.0 | 2.0 ± 1.0 | 1.0 ± 0.0 ‡ n = 1 |"), "{md}");
+    assert!(md.contains("‡ n = k"), "{md}");
+    let e = ReturnTable::compute(&exp, &ReturnOptions { blocks: 0 }).unwrap_err();
+    assert!(matches!(e, ReportError::InvalidBlocks), "{e}");
 }

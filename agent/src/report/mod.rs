@@ -12,11 +12,13 @@
 //!
 //! [`report_dir`] does everything at once: it loads `DIR`, writes `DIR/curves.png` (Figs. 3–6
 //! style: mean, std band, 95 % CI band and the Savitzky–Golay smoothed mean, exploration on the
-//! left and the deterministic policy on the right) and `DIR/success.md` (Table I), and hands back
-//! the tables for printing.
+//! left and the deterministic policy on the right), `DIR/success.md` (Table I) and
+//! `DIR/returns.md` (mean return per block of episodes, [`ReturnTable`]), and hands back the
+//! tables for printing.
 
 mod load;
 mod plot;
+mod returns;
 mod stats;
 mod success;
 
@@ -26,6 +28,7 @@ use std::str::FromStr;
 
 pub use load::{load, read_metrics};
 pub use plot::{plot, render_rgb, PlotOptions};
+pub use returns::{blocks, Block, ReturnCell, ReturnOptions, ReturnRow, ReturnTable};
 pub use stats::{aggregate, summarize, t_975, SavGol, Summary};
 pub use success::{best_window, final_returns, BestWindow, FinalReturn, SuccessOptions, SuccessRow, SuccessTable};
 
@@ -74,6 +77,9 @@ pub enum ReportError {
     /// A success window of zero episodes.
     #[error("the success window must be at least 1 episode, got {0}")]
     InvalidWindow(usize),
+    /// A return table of zero blocks.
+    #[error("the return table needs at least 1 block of episodes, got 0")]
+    InvalidBlocks,
     /// Savitzky–Golay parameters that define no filter.
     #[error("Savitzky–Golay needs an odd window larger than the polynomial order, got window {window}, order {order}")]
     InvalidSmoothing {
@@ -339,6 +345,8 @@ impl fmt::Display for SuccessColumn {
 pub struct ReportOptions {
     /// Table I's window and column.
     pub success: SuccessOptions,
+    /// The return table's blocks.
+    pub returns: ReturnOptions,
     /// The learning-curve figure.
     pub plot: PlotOptions,
     /// How many final episodes the final-return summary averages (10).
@@ -347,7 +355,12 @@ pub struct ReportOptions {
 
 impl Default for ReportOptions {
     fn default() -> Self {
-        ReportOptions { success: SuccessOptions::default(), plot: PlotOptions::default(), final_episodes: 10 }
+        ReportOptions {
+            success: SuccessOptions::default(),
+            returns: ReturnOptions::default(),
+            plot: PlotOptions::default(),
+            final_episodes: 10,
+        }
     }
 }
 
@@ -358,12 +371,16 @@ pub struct Report {
     pub experiment: Experiment,
     /// Table I.
     pub success: SuccessTable,
+    /// Mean return per block of episodes.
+    pub returns: ReturnTable,
     /// Per method, the mean deterministic-policy return over the final episodes.
     pub final_eval: Vec<FinalReturn>,
     /// The figure written (`DIR/curves.png`).
     pub curves: PathBuf,
     /// The Markdown table written (`DIR/success.md`).
     pub markdown: PathBuf,
+    /// The return table written (`DIR/returns.md`).
+    pub returns_markdown: PathBuf,
 }
 
 impl Report {
@@ -372,6 +389,8 @@ impl Report {
         let mut s = self.success.to_text();
         s.push('\n');
         s.push_str(&success::final_returns_text(&self.final_eval));
+        s.push('\n');
+        s.push_str(&self.returns.to_markdown());
         for p in &self.experiment.skipped {
             s.push_str(&format!("skipped (no episode yet): {}\n", p.display()));
         }
@@ -380,15 +399,20 @@ impl Report {
 }
 
 /// Loads `dir` ([`load`]), writes `dir/curves.png` ([`plot`]) and `dir/success.md` (Table I in
-/// Markdown with a note on how it was computed) and returns the tables.
+/// Markdown with a note on how it was computed) and `dir/returns.md` ([`ReturnTable`]) and returns
+/// the tables.
 pub fn report_dir(dir: &Path, opts: &ReportOptions) -> Result<Report, ReportError> {
     let experiment = load(dir)?;
     let success = SuccessTable::compute(&experiment, &opts.success)?;
+    let returns = ReturnTable::compute(&experiment, &opts.returns)?;
     let final_eval = final_returns(&experiment, Column::EvalReturn, opts.final_episodes);
     let curves = dir.join("curves.png");
     plot(&experiment, &curves, &opts.plot)?;
     let markdown = dir.join("success.md");
     std::fs::write(&markdown, success.to_markdown())
         .map_err(|source| ReportError::Io { path: markdown.clone(), source })?;
-    Ok(Report { experiment, success, final_eval, curves, markdown })
+    let returns_markdown = dir.join("returns.md");
+    std::fs::write(&returns_markdown, returns.to_markdown())
+        .map_err(|source| ReportError::Io { path: returns_markdown.clone(), source })?;
+    Ok(Report { experiment, success, returns, final_eval, curves, markdown, returns_markdown })
 }

@@ -91,7 +91,7 @@ enum Command {
         #[arg(long)]
         resume: bool,
     },
-    /// Learning curves (PNG) and the Table-I success table of a run or experiment directory.
+    /// Learning curves (PNG), the Table-I success table and the block-mean returns of a run or experiment directory.
     Plot(PlotArgs),
     /// Benchmarks.
     Bench {
@@ -225,6 +225,9 @@ struct PlotArgs {
     /// Episodes per success window (Table I: 50).
     #[arg(long, default_value_t = 50)]
     window: usize,
+    /// Equal blocks of episodes for returns.md's mean returns (3: episodes 1–10, 11–20, 21–30 of 30).
+    #[arg(long, default_value_t = 3)]
+    blocks: usize,
     /// Savitzky–Golay smoothing (window 21, order 1) of the mean curves.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     smooth: bool,
@@ -422,10 +425,12 @@ fn plot(a: &PlotArgs) -> Result<(), String> {
     let mut opts = agent::report::ReportOptions::default();
     opts.success.window = a.window;
     opts.success.column = column;
+    opts.returns.blocks = a.blocks;
     opts.plot.smooth = a.smooth;
     let report = agent::report::report_dir(&a.dir, &opts).map_err(|e| e.to_string())?;
     print!("{}", report.to_text());
     println!("plot: {}", a.dir.join("curves.png").display());
+    println!("returns: {}", a.dir.join("returns.md").display());
     Ok(())
 }
 

@@ -1,0 +1,159 @@
+//! Mean return per block of episodes, per method over runs: the table the cheetah comparison is
+//! read from (paper Figs. 3–4 say "trajopt is ahead during episodes 1–20" of 30, a claim about
+//! blocks of the curve, which Table I's success rate cannot show for a task without success).
+//!
+//! The blocks split the longest run into equal parts (3 by default: episodes 1–10, 11–20, 21–30
+//! of 30). Each run contributes the mean of its episodes inside a block; a cell is the mean ± std
+//! of those over the runs that reached the block (population std, ddof = 0, as in Table I).
+
+use super::{Column, Experiment, ReportError};
+
+/// How the return table is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReturnOptions {
+    /// Equal blocks the longest run is split into (3).
+    pub blocks: usize,
+}
+
+impl Default for ReturnOptions {
+    fn default() -> Self {
+        ReturnOptions { blocks: 3 }
+    }
+}
+
+/// Episodes `start..end` (0-based, end exclusive).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Block {
+    /// First episode, 0-based.
+    pub start: usize,
+    /// One past the last episode.
+    pub end: usize,
+}
+
+impl Block {
+    /// `1–10` style label, 1-based and inclusive as episodes are counted in the paper.
+    pub fn label(self) -> String {
+        format!("{}–{}", self.start + 1, self.end)
+    }
+}
+
+/// One method's mean return in one block.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReturnCell {
+    /// Mean over runs of each run's mean in the block (NaN when no run reached it).
+    pub mean: f64,
+    /// Their population std (ddof = 0).
+    pub std: f64,
+    /// Runs with at least one episode in the block.
+    pub runs: usize,
+}
+
+/// One method's row: exploration and deterministic-policy returns per block.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReturnRow {
+    /// The method.
+    pub method: String,
+    /// Its runs.
+    pub runs: usize,
+    /// `explore_return` per block.
+    pub explore: Vec<ReturnCell>,
+    /// `eval_return` per block.
+    pub eval: Vec<ReturnCell>,
+}
+
+/// Mean return per block, one row per method in the experiment's order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReturnTable {
+    /// The blocks, in episode order.
+    pub blocks: Vec<Block>,
+    /// One row per method.
+    pub rows: Vec<ReturnRow>,
+}
+
+/// `n` episodes in `k` nearly equal blocks (`⌊b·n/k⌋` edges), empty ones dropped.
+pub fn blocks(n: usize, k: usize) -> Vec<Block> {
+    (0..k).map(|b| Block { start: b * n / k, end: (b + 1) * n / k }).filter(|b| b.end > b.start).collect()
+}
+
+impl ReturnTable {
+    /// The table of `experiment`; `opts.blocks` must be at least 1.
+    pub fn compute(experiment: &Experiment, opts: &ReturnOptions) -> Result<ReturnTable, ReportError> {
+        if opts.blocks == 0 {
+            return Err(ReportError::InvalidBlocks);
+        }
+        let longest = experiment.methods.iter().map(|m| m.max_episodes()).max().unwrap_or(0);
+        let blocks = blocks(longest, opts.blocks);
+        let rows = experiment
+            .methods
+            .iter()
+            .map(|m| {
+                let cells = |column: Column| -> Vec<ReturnCell> {
+                    let series: Vec<Vec<f64>> = m.runs.iter().map(|r| r.series(column)).collect();
+                    blocks.iter().map(|b| cell(&series, *b)).collect()
+                };
+                ReturnRow {
+                    method: m.name.clone(),
+                    runs: m.runs.len(),
+                    explore: cells(Column::ExploreReturn),
+                    eval: cells(Column::EvalReturn),
+                }
+            })
+            .collect();
+        Ok(ReturnTable { blocks, rows })
+    }
+
+    /// The table in Markdown, with a note on how it was computed.
+    pub fn to_markdown(&self) -> String {
+        let mut header = vec!["Method".to_string(), "Runs".to_string()];
+        for kind in ["exploration", "policy"] {
+            header.extend(self.blocks.iter().map(|b| format!("{kind} {}", b.label())));
+        }
+        let line = |cells: &[String]| format!("| {} |\n", cells.join(" | "));
+        let mut s = line(&header);
+        s.push_str(&format!("|---|{}\n", "---:|".repeat(header.len() - 1)));
+        let mut partial = false;
+        for r in &self.rows {
+            let mut cells = vec![r.method.clone(), r.runs.to_string()];
+            for c in r.explore.iter().chain(&r.eval) {
+                partial |= c.runs < r.runs;
+                cells.push(cell_text(c, r.runs));
+            }
+            s.push_str(&line(&cells));
+        }
+        s.push_str(
+            "\nReturn: per run, the mean of `explore_return` (exploration, the executed actions) and of \
+             `eval_return` (the deterministic policy) over the episodes of each block; mean ± std over runs \
+             (population std, ddof = 0).\n",
+        );
+        if partial {
+            s.push_str("\n‡ n = k: only k of the method's runs have reached this block; the cell is over those k.\n");
+        }
+        s
+    }
+}
+
+fn cell(series: &[Vec<f64>], b: Block) -> ReturnCell {
+    let per_run: Vec<f64> = series
+        .iter()
+        .filter(|s| s.len() > b.start)
+        .map(|s| {
+            let part = &s[b.start..b.end.min(s.len())];
+            part.iter().sum::<f64>() / part.len() as f64
+        })
+        .collect();
+    let n = per_run.len();
+    if n == 0 {
+        return ReturnCell { mean: f64::NAN, std: f64::NAN, runs: 0 };
+    }
+    let mean = per_run.iter().sum::<f64>() / n as f64;
+    let var = per_run.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+    ReturnCell { mean, std: var.sqrt(), runs: n }
+}
+
+fn cell_text(c: &ReturnCell, runs: usize) -> String {
+    if c.runs == 0 {
+        return "—".to_string();
+    }
+    let mark = if c.runs < runs { format!(" ‡ n = {}", c.runs) } else { String::new() };
+    format!("{:.1} ± {:.1}{mark}", c.mean, c.std)
+}
