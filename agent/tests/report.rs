@@ -452,6 +452,16 @@ fn return_table_matches_hand_means() {
     assert!(md.contains("| a | 2 | 6.8 ± 2.2 | 21.8 ± 7.2 | 36.8 ± 12.2 | 75.0 ± 25.0 |"), "{md}");
     assert!(md.contains("| b | 2 | 2.0 ± 1.0 | 2.0 ± 1.0 | 1.0 ± 0.0 ‡ n = 1 |"), "{md}");
     assert!(md.contains("‡ n = k"), "{md}");
+    // Diagnostics: the CSVs carry plan deviation 0.5, Ψ error 0.2 and no interventions in every
+    // row, wall_time k + 1 s: a's runs end at 30 s (0.5 min each), b's at 30 and 15 s -> 0.375 ± 0.125.
+    let d = &t.diagnostics[1];
+    assert_eq!(d.method, "b");
+    let cells = [&d.plan_deviation, &d.psi_error, &d.filter_interventions, &d.wall_minutes];
+    for (c, (mean, std)) in cells.iter().zip([(0.5, 0.0), (0.2, 0.0), (0.0, 0.0), (0.375, 0.125)]) {
+        assert!(close(c.mean, mean, 1e-12) && close(c.std, std, 1e-12) && c.runs == 2, "{c:?} vs {mean} ± {std}");
+    }
+    assert!(md.contains("| Method | ‖a_plan − π(z)‖ | Ψ error | filter interventions | wall (min) |"), "{md}");
+    assert!(md.contains("| a | 0.50 ± 0.00 | 0.20 ± 0.00 | 0.00 ± 0.00 | 0.50 ± 0.00 |"), "{md}");
     let e = ReturnTable::compute(&exp, &ReturnOptions { blocks: 0 }).unwrap_err();
     assert!(matches!(e, ReportError::InvalidBlocks), "{e}");
 }

@@ -28,7 +28,7 @@ use std::str::FromStr;
 
 pub use load::{load, read_metrics};
 pub use plot::{plot, render_rgb, PlotOptions};
-pub use returns::{blocks, Block, ReturnCell, ReturnOptions, ReturnRow, ReturnTable};
+pub use returns::{blocks, Block, Diagnostics, ReturnCell, ReturnOptions, ReturnRow, ReturnTable};
 pub use stats::{aggregate, summarize, t_975, SavGol, Summary};
 pub use success::{best_window, final_returns, BestWindow, FinalReturn, SuccessOptions, SuccessRow, SuccessTable};
 

@@ -5,6 +5,10 @@
 //! The blocks split the longest run into equal parts (3 by default: episodes 1–10, 11–20, 21–30
 //! of 30). Each run contributes the mean of its episodes inside a block; a cell is the mean ± std
 //! of those over the runs that reached the block (population std, ddof = 0, as in Table I).
+//!
+//! Beside it, [`Diagnostics`]: the per-episode numbers that explain a method's returns (the
+//! paper's Sec. V discussion: how far the plan strays from π, how well Ψ predicts, how often the
+//! safety filter steps in), averaged over each run's episodes and then over runs.
 
 use super::{Column, Experiment, ReportError};
 
@@ -61,13 +65,32 @@ pub struct ReturnRow {
     pub eval: Vec<ReturnCell>,
 }
 
-/// Mean return per block, one row per method in the experiment's order.
+/// One method's diagnostics: each a per-run mean over episodes (wall: the run's total), then
+/// mean ± std over runs like a [`ReturnCell`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Diagnostics {
+    /// The method.
+    pub method: String,
+    /// `mean_plan_deviation`: ‖a_plan − π(z)‖ per step (exploration noise for OU).
+    pub plan_deviation: ReturnCell,
+    /// `psi_error`: Ψ's multi-step latent error on each new episode before training on it.
+    pub psi_error: ReturnCell,
+    /// `filter_interventions` per episode.
+    pub filter_interventions: ReturnCell,
+    /// `wall_time` of the last row, in minutes.
+    pub wall_minutes: ReturnCell,
+}
+
+/// Mean return per block, one row per method in the experiment's order, and each method's
+/// [`Diagnostics`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReturnTable {
     /// The blocks, in episode order.
     pub blocks: Vec<Block>,
     /// One row per method.
     pub rows: Vec<ReturnRow>,
+    /// One row per method, in the same order.
+    pub diagnostics: Vec<Diagnostics>,
 }
 
 /// `n` episodes in `k` nearly equal blocks (`⌊b·n/k⌋` edges), empty ones dropped.
@@ -99,7 +122,29 @@ impl ReturnTable {
                 }
             })
             .collect();
-        Ok(ReturnTable { blocks, rows })
+        let diagnostics = experiment
+            .methods
+            .iter()
+            .map(|m| {
+                let whole = |column: Column| {
+                    let series: Vec<Vec<f64>> = m.runs.iter().map(|r| r.series(column)).collect();
+                    cell(&series, Block { start: 0, end: usize::MAX })
+                };
+                let walls: Vec<Vec<f64>> = m
+                    .runs
+                    .iter()
+                    .map(|r| r.episodes.last().map(|e| e.wall_time / 60.0).into_iter().collect())
+                    .collect();
+                Diagnostics {
+                    method: m.name.clone(),
+                    plan_deviation: whole(Column::MeanPlanDeviation),
+                    psi_error: whole(Column::PsiError),
+                    filter_interventions: whole(Column::FilterInterventions),
+                    wall_minutes: cell(&walls, Block { start: 0, end: 1 }),
+                }
+            })
+            .collect();
+        Ok(ReturnTable { blocks, rows, diagnostics })
     }
 
     /// The table in Markdown, with a note on how it was computed.
@@ -116,7 +161,7 @@ impl ReturnTable {
             let mut cells = vec![r.method.clone(), r.runs.to_string()];
             for c in r.explore.iter().chain(&r.eval) {
                 partial |= c.runs < r.runs;
-                cells.push(cell_text(c, r.runs));
+                cells.push(cell_text(c, r.runs, 1));
             }
             s.push_str(&line(&cells));
         }
@@ -128,6 +173,20 @@ impl ReturnTable {
         if partial {
             s.push_str("\n‡ n = k: only k of the method's runs have reached this block; the cell is over those k.\n");
         }
+        s.push_str(
+            "\n| Method | ‖a_plan − π(z)‖ | Ψ error | filter interventions | wall (min) |\n|---|---:|---:|---:|---:|\n",
+        );
+        for (d, r) in self.diagnostics.iter().zip(&self.rows) {
+            let cells = [&d.plan_deviation, &d.psi_error, &d.filter_interventions, &d.wall_minutes]
+                .map(|c| cell_text(c, r.runs, 2));
+            s.push_str(&line(&[vec![d.method.clone()], cells.to_vec()].concat()));
+        }
+        s.push_str(
+            "\nDiagnostics: per run, the mean over its episodes of `mean_plan_deviation` (‖a_plan − π(z)‖ per \
+             step; for OU the noise), `psi_error` (Ψ's multi-step latent error on each new episode before \
+             training on it) and `filter_interventions` (per episode), and its total `wall_time`; mean ± std \
+             over runs (ddof = 0).\n",
+        );
         s
     }
 }
@@ -150,10 +209,10 @@ fn cell(series: &[Vec<f64>], b: Block) -> ReturnCell {
     ReturnCell { mean, std: var.sqrt(), runs: n }
 }
 
-fn cell_text(c: &ReturnCell, runs: usize) -> String {
+fn cell_text(c: &ReturnCell, runs: usize, decimals: usize) -> String {
     if c.runs == 0 {
         return "—".to_string();
     }
     let mark = if c.runs < runs { format!(" ‡ n = {}", c.runs) } else { String::new() };
-    format!("{:.1} ± {:.1}{mark}", c.mean, c.std)
+    format!("{:.decimals$} ± {:.decimals$}{mark}", c.mean, c.std)
 }
