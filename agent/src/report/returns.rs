@@ -10,6 +10,7 @@
 //! paper's Sec. V discussion: how far the plan strays from π, how well Ψ predicts, how often the
 //! safety filter steps in), averaged over each run's episodes and then over runs.
 
+use super::success::{mean, population_std};
 use super::{Column, Experiment, ReportError};
 
 /// How the return table is computed.
@@ -130,17 +131,14 @@ impl ReturnTable {
                     let series: Vec<Vec<f64>> = m.runs.iter().map(|r| r.series(column)).collect();
                     cell(&series, Block { start: 0, end: usize::MAX })
                 };
-                let walls: Vec<Vec<f64>> = m
-                    .runs
-                    .iter()
-                    .map(|r| r.episodes.last().map(|e| e.wall_time / 60.0).into_iter().collect())
-                    .collect();
+                let walls: Vec<f64> =
+                    m.runs.iter().filter_map(|r| r.episodes.last()).map(|e| e.wall_time / 60.0).collect();
                 Diagnostics {
                     method: m.name.clone(),
                     plan_deviation: whole(Column::MeanPlanDeviation),
                     psi_error: whole(Column::PsiError),
                     filter_interventions: whole(Column::FilterInterventions),
-                    wall_minutes: cell(&walls, Block { start: 0, end: 1 }),
+                    wall_minutes: over_runs(&walls),
                 }
             })
             .collect();
@@ -192,21 +190,14 @@ impl ReturnTable {
 }
 
 fn cell(series: &[Vec<f64>], b: Block) -> ReturnCell {
-    let per_run: Vec<f64> = series
-        .iter()
-        .filter(|s| s.len() > b.start)
-        .map(|s| {
-            let part = &s[b.start..b.end.min(s.len())];
-            part.iter().sum::<f64>() / part.len() as f64
-        })
-        .collect();
-    let n = per_run.len();
-    if n == 0 {
-        return ReturnCell { mean: f64::NAN, std: f64::NAN, runs: 0 };
-    }
-    let mean = per_run.iter().sum::<f64>() / n as f64;
-    let var = per_run.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-    ReturnCell { mean, std: var.sqrt(), runs: n }
+    let per_run: Vec<f64> =
+        series.iter().filter(|s| s.len() > b.start).map(|s| mean(&s[b.start..b.end.min(s.len())])).collect();
+    over_runs(&per_run)
+}
+
+/// One value per run, summarised as Table I does (NaN for no runs).
+fn over_runs(per_run: &[f64]) -> ReturnCell {
+    ReturnCell { mean: mean(per_run), std: population_std(per_run), runs: per_run.len() }
 }
 
 fn cell_text(c: &ReturnCell, runs: usize, decimals: usize) -> String {

@@ -212,7 +212,7 @@ fn pad(s: &str, width: usize) -> String {
     format!("{s}{}", " ".repeat(width.saturating_sub(s.chars().count())))
 }
 
-fn mean(v: &[f64]) -> f64 {
+pub(super) fn mean(v: &[f64]) -> f64 {
     if v.is_empty() {
         f64::NAN
     } else {
@@ -221,7 +221,7 @@ fn mean(v: &[f64]) -> f64 {
 }
 
 /// Standard deviation with ddof = 0 (see [`SuccessRow::std_pct`] for why).
-fn population_std(v: &[f64]) -> f64 {
+pub(super) fn population_std(v: &[f64]) -> f64 {
     let m = mean(v);
     mean(&v.iter().map(|x| (x - m).powi(2)).collect::<Vec<_>>()).sqrt()
 }
