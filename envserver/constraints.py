@@ -12,11 +12,11 @@ from envserver import values
 
 _ORDER = {
     "joint_box": ("type", "obs_key", "lower", "upper", "action_integrates"),
-    "ee_box": ("type", "obs_key", "chain", "tool", "lower", "upper"),
+    "ee_box": ("type", "obs_key", "chain", "tool", "lower", "upper", "hard_lower", "hard_upper"),
 }
 _LINK = ("type", "origin_xyz", "origin_rpy", "axis")
 _TOOL = ("origin_xyz", "origin_rpy")
-_FLOAT_LISTS = {"lower", "upper", "origin_xyz", "origin_rpy", "axis"}
+_FLOAT_LISTS = {"lower", "upper", "hard_lower", "hard_upper", "origin_xyz", "origin_rpy", "axis"}
 
 
 def canonical(constraint: dict) -> dict:

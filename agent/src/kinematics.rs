@@ -98,6 +98,12 @@ pub enum ConstraintError {
         /// The key.
         obs_key: String,
     },
+    /// The `ee_box`'s hard envelope is half given or does not contain the workspace box (§5).
+    #[error("ee_box hard envelope: {reason}; give hard_lower and hard_upper together, around lower..upper")]
+    HardEnvelope {
+        /// What is wrong with it.
+        reason: String,
+    },
     /// The spec lists a kind of constraint twice; which one binds would be a guess.
     #[error("the spec lists {constraint} more than once")]
     Duplicate {
@@ -328,17 +334,27 @@ impl JointBox {
 }
 
 /// The spec's `ee_box`: a Cartesian box for the tool point of a chain.
+///
+/// `lower`..`upper` is the workspace box: what the filter and the planner keep the point in (a
+/// target outside it is executed and ends the episode, PROTOCOL.md §5). `hard` is the larger
+/// envelope beyond which the env does not execute a target; nothing here plans against it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EeBox {
     /// Observation entry holding the joints the chain takes.
     pub obs_key: String,
     /// The chain, one revolute link per joint.
     pub chain: Chain,
-    /// Lower corner (m, base frame).
+    /// Lower corner of the workspace box (m, base frame).
     pub lower: [f64; 3],
-    /// Upper corner (m, base frame).
+    /// Upper corner of the workspace box (m, base frame).
     pub upper: [f64; 3],
+    /// The hard envelope's (lower, upper) corners, containing the workspace box; `None`: the
+    /// spec gives none, and the workspace box is also the hard limit.
+    pub hard: Option<Corners>,
 }
+
+/// A Cartesian box's (lower, upper) corners (m, base frame).
+pub type Corners = ([f64; 3], [f64; 3]);
 
 impl EeBox {
     /// The spec's `ee_box`, or `None` when it has none.
@@ -346,14 +362,26 @@ impl EeBox {
         let Some(c) = only_one(spec, "ee_box", |c| matches!(c, Constraint::EeBox { .. }))? else {
             return Ok(None);
         };
-        let Constraint::EeBox { obs_key, chain, tool, lower, upper } = c else { unreachable!() };
+        let Constraint::EeBox { obs_key, chain, tool, lower, upper, hard_lower, hard_upper } = c else {
+            unreachable!()
+        };
         let joints = obs_len(spec, "ee_box", obs_key)?;
         check_box("ee_box", lower, upper, 3)?;
+        let hard = hard_envelope(lower, upper, hard_lower, hard_upper)?;
         let chain = Chain::new(chain, tool)?;
         if chain.dof() != joints {
             return Err(ConstraintError::JointCount { obs_key: obs_key.clone(), revolute: chain.dof(), joints });
         }
-        Ok(Some(Self { obs_key: obs_key.clone(), chain, lower: *lower, upper: *upper }))
+        Ok(Some(Self { obs_key: obs_key.clone(), chain, lower: *lower, upper: *upper, hard }))
+    }
+
+    /// Whether point `p` lies in the hard envelope (inclusive; the workspace box when the spec
+    /// gives none). NaN is outside.
+    pub fn in_hard_envelope(&self, p: [f64; 3]) -> bool {
+        match self.hard {
+            Some((lo, hi)) => (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i]),
+            None => self.contains(p, 0.0),
+        }
     }
 
     /// The tool point at joints `q`.
@@ -388,6 +416,30 @@ fn obs_len(spec: &EnvSpec, constraint: &'static str, obs_key: &str) -> Result<us
     match spec.observation_space.get(obs_key) {
         Some(Space::Box { dtype, shape, .. }) if dtype.is_float() => Ok(shape.iter().product::<u64>() as usize),
         _ => Err(err()),
+    }
+}
+
+/// The hard envelope of an `ee_box`: both corners or neither, finite, around the workspace box.
+fn hard_envelope(
+    lower: &[f64; 3],
+    upper: &[f64; 3],
+    hard_lower: &Option<[f64; 3]>,
+    hard_upper: &Option<[f64; 3]>,
+) -> Result<Option<Corners>, ConstraintError> {
+    let reason = |reason: String| ConstraintError::HardEnvelope { reason };
+    let (lo, hi) = match (hard_lower, hard_upper) {
+        (None, None) => return Ok(None),
+        (Some(lo), Some(hi)) => (lo, hi),
+        _ => return Err(reason("only one of hard_lower, hard_upper is given".into())),
+    };
+    finite(lo, || "ee_box hard_lower".into())?;
+    finite(hi, || "ee_box hard_upper".into())?;
+    match (0..3).find(|&i| lo[i] > lower[i] || hi[i] < upper[i]) {
+        Some(i) => Err(reason(format!(
+            "coordinate {i}: [{}, {}] does not contain the workspace box's [{}, {}]",
+            lo[i], hi[i], lower[i], upper[i]
+        ))),
+        None => Ok(Some((*lo, *hi))),
     }
 }
 

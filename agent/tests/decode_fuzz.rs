@@ -850,9 +850,15 @@ fn constraint() -> impl Strategy<Value = Constraint> {
                 action_integrates
             }
         ),
-        ("[a-z]{1,6}", vec(link, 0..4), (f3(), f3()), f3(), f3()).prop_map(
-            |(obs_key, chain, (xyz, rpy), lower, upper)| {
-                Constraint::EeBox { obs_key, chain, tool: Tool { origin_xyz: xyz, origin_rpy: rpy }, lower, upper }
+        ("[a-z]{1,6}", vec(link, 0..4), (f3(), f3()), f3(), f3(), proptest::option::of((f3(), f3()))).prop_map(
+            |(obs_key, chain, (xyz, rpy), lower, upper, hard)| Constraint::EeBox {
+                obs_key,
+                chain,
+                tool: Tool { origin_xyz: xyz, origin_rpy: rpy },
+                lower,
+                upper,
+                hard_lower: hard.map(|h| h.0),
+                hard_upper: hard.map(|h| h.1),
             }
         ),
     ]

@@ -84,7 +84,10 @@ fn the_spec_vector_decodes_to_the_values_it_states() {
     assert_eq!(spec.observation_space.get("image").unwrap().box_shape(), Some(vec![4, 4, 3]));
     assert_eq!(spec.reward_range[0], f64::NEG_INFINITY);
     assert_eq!(spec.timeouts, Timeouts { reset_s: 10.0, step_s: 5.0 });
-    let Constraint::EeBox { chain, tool, lower, .. } = &spec.constraints[1] else { panic!("second is ee_box") };
+    let Constraint::EeBox { chain, tool, lower, hard_lower, hard_upper, .. } = &spec.constraints[1] else {
+        panic!("second is ee_box")
+    };
+    assert_eq!((*hard_lower, *hard_upper), (Some([0.35, -0.8, 0.2]), Some([0.9, -0.25, 0.65])));
     assert_eq!((chain.len(), chain[0].kind, chain[0].axis), (3, LinkKind::Fixed, None));
     assert_eq!(chain[1].axis, Some([0.0, 0.0, 1.0]));
     assert_eq!((tool.origin_xyz[2], lower[0]), (0.11355, 0.45));

@@ -84,7 +84,15 @@ fn joint_box() -> Constraint {
 }
 
 fn ee_box_of(links: Vec<Link>, tool: Tool) -> Constraint {
-    Constraint::EeBox { obs_key: "joints".into(), chain: links, tool, lower: BOX_LOWER, upper: BOX_UPPER }
+    Constraint::EeBox {
+        obs_key: "joints".into(),
+        chain: links,
+        tool,
+        lower: BOX_LOWER,
+        upper: BOX_UPPER,
+        hard_lower: None,
+        hard_upper: None,
+    }
 }
 
 fn baxter_spec() -> EnvSpec {
@@ -249,6 +257,36 @@ fn boxes_parse_from_a_spec() {
     let none = spec_with(vec![]);
     assert_eq!(JointBox::from_spec(&none).unwrap(), None);
     assert_eq!(EeBox::from_spec(&none).unwrap(), None);
+}
+
+#[test]
+fn the_hard_envelope_parses_beside_the_workspace_box_and_is_checked() {
+    let (links, tool) = baxter_links();
+    let with_hard = |hard_lower: Option<[f64; 3]>, hard_upper: Option<[f64; 3]>| {
+        let Constraint::EeBox { obs_key, chain, tool, lower, upper, .. } = ee_box_of(links.clone(), tool.clone())
+        else {
+            unreachable!()
+        };
+        let c = Constraint::EeBox { obs_key, chain, tool, lower, upper, hard_lower, hard_upper };
+        EeBox::from_spec(&spec_with(vec![joint_box(), c]))
+    };
+    let (lo, hi) = ([0.39, -0.79, 0.19], [0.89, -0.25, 0.59]);
+    let ee = with_hard(Some(lo), Some(hi)).unwrap().unwrap();
+    assert_eq!((ee.lower, ee.upper, ee.hard), (BOX_LOWER, BOX_UPPER, Some((lo, hi))));
+    // 5 cm above the workspace box's top: outside the box a planner keeps to, inside the envelope.
+    let above = [0.64, -0.52, BOX_UPPER[2] + 0.05];
+    assert!(!ee.contains(above, 0.0) && ee.in_hard_envelope(above));
+    assert!(!ee.in_hard_envelope([0.64, -0.52, hi[2] + 1e-9]) && !ee.in_hard_envelope([f64::NAN; 3]));
+    let plain = with_hard(None, None).unwrap().unwrap();
+    assert_eq!(plain.hard, None);
+    assert!(!plain.in_hard_envelope(above), "without an envelope the workspace box is the hard limit");
+
+    let e = with_hard(Some(lo), None).unwrap_err();
+    assert!(matches!(e, ConstraintError::HardEnvelope { .. }) && e.to_string().contains("only one"), "{e}");
+    let e = with_hard(Some(lo), Some([0.89, -0.25, 0.45])).unwrap_err();
+    assert!(e.to_string().contains("coordinate 2") && e.to_string().contains("does not contain"), "{e}");
+    let e = with_hard(Some([f64::NAN, -0.79, 0.19]), Some(hi)).unwrap_err();
+    assert_eq!(e, ConstraintError::NonFinite { what: "ee_box hard_lower".into() });
 }
 
 fn ee_error(links: Vec<Link>) -> ConstraintError {
@@ -496,6 +534,7 @@ fn with_one_joint_and_a_cartesian_wall_the_filter_stops_at_the_wall() {
         chain: Chain::new(&links, &tool).unwrap(),
         lower: [-2.0; 3],
         upper: [2.0, wall, 2.0],
+        hard: None,
     };
     let joints = JointBox { obs_key: "q".into(), lower: vec![-3.0], upper: vec![3.0], action_integrates: true };
     let mut filter = SafetyFilter::new(vec![-1.0], vec![1.0], joints, Some(ee)).unwrap();

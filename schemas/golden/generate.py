@@ -59,7 +59,7 @@ SPEC_DICT = {
     "metadata": {"render_modes": ["rgb_array"], "scale": nd("float64", [2], [0.5, 2.0])},
     "constraints": [
         {"type": "joint_box", "obs_key": "joints", "lower": [-1.7, -2.147], "upper": [1.7, 1.047], "action_integrates": True},
-        {"type": "ee_box", "obs_key": "joints", "chain": CHAIN, "tool": TOOL, "lower": [0.45, -0.7, 0.3], "upper": [0.8, -0.35, 0.55]},
+        {"type": "ee_box", "obs_key": "joints", "chain": CHAIN, "tool": TOOL, "lower": [0.45, -0.7, 0.3], "upper": [0.8, -0.35, 0.55], "hard_lower": [0.35, -0.8, 0.2], "hard_upper": [0.9, -0.25, 0.65]},
     ],
 }
 

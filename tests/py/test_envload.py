@@ -60,6 +60,18 @@ def test_metadata_gives_default_timeouts_and_canonical_constraints():
     assert list(wire[0]) == ["type", "obs_key", "lower", "upper", "action_integrates"]
 
 
+def test_an_ee_box_without_a_hard_envelope_gets_nil_for_it_in_canonical_order():
+    from envserver.constraints import canonical
+
+    chain = [{"axis": [0, 0, 1], "type": "revolute", "origin_xyz": [0, 0, 0], "origin_rpy": [0, 0, 0]}]
+    box = {"upper": [1, 1, 1], "lower": [0, 0, 0], "type": "ee_box", "obs_key": "q", "chain": chain, "tool": {}}
+    wire = canonical(box)
+    assert list(wire) == ["type", "obs_key", "chain", "tool", "lower", "upper", "hard_lower", "hard_upper"]
+    assert wire["hard_lower"] is None and wire["hard_upper"] is None
+    wire = canonical({**box, "hard_upper": [2, 2, 2], "hard_lower": [-1, -1, -1]})
+    assert wire["hard_lower"] == [-1.0, -1.0, -1.0] and wire["hard_upper"] == [2.0, 2.0, 2.0]
+
+
 def test_unknown_envs_fail_to_make():
     with pytest.raises(gymnasium.error.Error):
         envload.make_env("NoSuchEnv-v0")

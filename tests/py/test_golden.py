@@ -68,6 +68,7 @@ def test_spec_decodes_into_gymnasium_spaces_in_wire_order():
     np.testing.assert_array_equal(spec.metadata["scale"], np.array([0.5, 2.0]))
     assert [c["type"] for c in spec.constraints] == ["joint_box", "ee_box"]
     assert spec.constraints[1]["chain"][0]["axis"] is None
+    assert spec.constraints[1]["hard_lower"] == [0.35, -0.8, 0.2] and spec.constraints[1]["hard_upper"][2] == 0.65
 
     other = protocol.decode(protocol.EnvSpec, golden("spec_tuple_discrete_multi"))
     discrete, multi, binary, box, ints = other.observation_space.spaces

@@ -62,10 +62,20 @@ NEAR_MISSES = [
     ("spec_dict_box_constraints", lambda d: d["observation_space"].update(type="graph")),
     ("spec_dict_box_constraints", lambda d: d["constraints"][0].pop("action_integrates")),
     ("spec_dict_box_constraints", lambda d: d["constraints"][1]["chain"][1].update(axis=None)),
+    ("spec_dict_box_constraints", lambda d: d["constraints"][1].update(hard_upper=None)),
+    ("spec_dict_box_constraints", lambda d: d["constraints"][1].pop("hard_lower")),
+    ("spec_dict_box_constraints", lambda d: d["constraints"][1].update(hard_lower=[0.35, -0.8])),
     ("spec_tuple_discrete_multi", lambda d: d["observation_space"]["spaces"][0].update(n=0)),
     ("step_batch_reply", lambda d: d["results"][1].update(reply=d["results"][0]["reply"])),
     ("error_internal", lambda d: d.pop("message")),
 ]
+
+
+def test_an_ee_box_without_a_hard_envelope_validates():
+    spec = _broken("spec_dict_box_constraints", lambda d: d["constraints"][1].update(hard_lower=None, hard_upper=None))
+    assert validator("EnvSpec").is_valid(spec)
+    del spec["constraints"][1]["hard_lower"], spec["constraints"][1]["hard_upper"]
+    assert validator("EnvSpec").is_valid(spec)
 
 
 @pytest.mark.parametrize(("name", "edit"), NEAR_MISSES)

@@ -119,7 +119,8 @@ pub enum Constraint {
         /// `joints_{t+1} = joints_t + a_t` (position-delta control).
         action_integrates: bool,
     },
-    /// A Cartesian box for a point on a kinematic chain.
+    /// A Cartesian box for a point on a kinematic chain: `lower`..`upper` is the workspace box a
+    /// planner keeps the point in; the hard envelope is where the env still executes a target.
     EeBox {
         /// Observation entry holding the joints.
         obs_key: String,
@@ -131,6 +132,13 @@ pub enum Constraint {
         lower: [f64; 3],
         /// Upper corner (m, base frame).
         upper: [f64; 3],
+        /// Lower corner of the hard envelope (m, base frame), given with `hard_upper`; nil or
+        /// absent: no envelope beyond the workspace box `lower`..`upper` (§5).
+        #[serde(default)]
+        hard_lower: Option<[f64; 3]>,
+        /// Upper corner of the hard envelope (m, base frame), given with `hard_lower`.
+        #[serde(default)]
+        hard_upper: Option<[f64; 3]>,
     },
 }
 
