@@ -18,10 +18,19 @@ class MoveResult:
     stopped_by_guard: bool  # the guard refused a measured pose, and the arm holds where it was
 
 
+class StateUnavailable(ValueError):
+    """The `state` observation entry was asked of a backend that cannot measure it.
+
+    The message says what is missing; the twin has it (`py_envs/BaxterInsertionTwin-v0`).
+    """
+
+
 class Backend(ABC):
     # Bounds on one reset and one step, for the spec's `timeouts` (PROTOCOL.md §8).
     reset_timeout_s: float = 10.0
     step_timeout_s: float = 5.0
+    # Whether `state()` works: the simulator knows where the peg is, the robot does not.
+    has_state: bool = False
 
     @abstractmethod
     def joints(self) -> np.ndarray:
@@ -43,6 +52,10 @@ class Backend(ABC):
     @abstractmethod
     def range_m(self) -> float | None:
         """The tube's ToF reading in metres, or None when the sensor sees nothing."""
+
+    def state(self) -> np.ndarray:
+        """The task state of `task.STATE_LAYOUT` (float64), measured now; only where `has_state`."""
+        raise StateUnavailable(f"{type(self).__name__} cannot measure the task state (no peg tracking)")
 
     def step_done(self) -> None:  # noqa: B027 - a hook, empty by default
         """Called when a step's observation is taken: the real backend's watchdog counts from here."""

@@ -3,8 +3,9 @@
     python -m py_envs.baxter.collect --out demos/baxter --episodes 50 --seed 0
 
 starts `python -m envserver serve py_envs/BaxterInsertionTwin-v0 --record OUT` on a free loopback
-port, drives it with `envserver.RemoteEnv` and the scripted demonstrator (`demo.py`), one reset
-seed per episode (seed, seed + 1, ...), and prints each episode's outcome and the success count.
+port (with `--env-kwargs '{"state": true}'` under `--state`), drives it with `envserver.RemoteEnv`
+and the scripted demonstrator (`demo.py`), one reset seed per episode (seed, seed + 1, ...), and
+prints each episode's outcome and the success and workspace-exit counts.
 The files are `OUT/episode_<boot>_<episode>.npz` (PROTOCOL.md §11); `OUT/summary.json` lists the
 outcomes. The paper's set had 50 demonstrations, 19 of them successful.
 """
@@ -54,14 +55,20 @@ def run_episodes(env, demonstrator: ScriptedDemonstrator, episodes: int, seed: i
     return outcomes
 
 
-def collect(out: Path, episodes: int, seed: int, noise_std: float, aim_std: float, log=print) -> list[dict]:
+def collect(
+    out: Path, episodes: int, seed: int, noise_std: float, aim_std: float, log=print, state: bool = False
+) -> list[dict]:
+    """`state`: serve the twin with its `state` observation entry, so the files hold `obs.state`."""
     from envserver import RemoteEnv, procs
 
     out.mkdir(parents=True, exist_ok=True)
     port = procs.free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     key = "rlenv/baxter-demos"
-    server = procs.start(["serve", ENV_ID, "--key", key, "--listen", endpoint, "--record", str(out)], timeout_s=60.0)
+    argv = ["serve", ENV_ID, "--key", key, "--listen", endpoint, "--record", str(out)]
+    if state:
+        argv += ["--env-kwargs", json.dumps({"state": True})]
+    server = procs.start(argv, timeout_s=60.0)
     try:
         env = RemoteEnv(key, connect=[endpoint], client="scripted-demonstrator")
         try:
@@ -77,6 +84,8 @@ def collect(out: Path, episodes: int, seed: int, noise_std: float, aim_std: floa
         "env": ENV_ID,
         "episodes": episodes,
         "successes": sum(o["success"] for o in outcomes),
+        "workspace_exits": sum(o["termination"] == "workspace" for o in outcomes),
+        "state": state,
         "noise_std": noise_std,
         "aim_std": aim_std,
         "seed": seed,
@@ -93,11 +102,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="first reset seed and the noise seed (0)")
     p.add_argument("--noise-std", type=float, default=NOISE_STD, metavar="RAD", help=f"joint noise ({NOISE_STD})")
     p.add_argument("--aim-std", type=float, default=AIM_STD, metavar="M", help=f"aim error per axis ({AIM_STD})")
+    p.add_argument(
+        "--state",
+        action="store_true",
+        help="serve the twin with state=True, so each file also holds obs.state (task.STATE_LAYOUT)",
+    )
     args = p.parse_args(argv)
-    outcomes = collect(args.out, args.episodes, args.seed, args.noise_std, args.aim_std)
+    outcomes = collect(args.out, args.episodes, args.seed, args.noise_std, args.aim_std, state=args.state)
     wins = sum(o["success"] for o in outcomes)
+    exits = sum(o["termination"] == "workspace" for o in outcomes)
     mean_return = float(np.mean([o["return"] for o in outcomes])) if outcomes else 0.0
-    print(f"{wins} of {len(outcomes)} demonstrations succeeded (mean return {mean_return:.3f}); files in {args.out}")
+    print(
+        f"{wins} of {len(outcomes)} demonstrations succeeded, {exits} left the workspace "
+        f"(mean return {mean_return:.3f}); files in {args.out}"
+    )
     return 0
 
 

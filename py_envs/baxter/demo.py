@@ -48,7 +48,8 @@ class ScriptedDemonstrator:
         g = self.geometry
         hang = g.string_length + g.peg_length  # hand origin to the peg's bottom
         self.above_z = g.tube_rim_z + clearance + hang
-        # Not below the box's floor (with 5 mm to spare), or the target would be refused.
+        # Not below the box's floor (with 5 mm to spare), or the step would end the episode as a
+        # workspace exit.
         self.insert_z = max(g.tube_bottom_z + insert_depth + hang, g.box_lower[2] + 0.005)
 
     def begin_episode(self) -> None:

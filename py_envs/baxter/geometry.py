@@ -1,8 +1,8 @@
 """The insertion task's geometry: string, peg, tube, workspace box (FACTS.md's twin defaults).
 
 The paper gives none of these numbers; `py_envs/BAXTER_TWIN.md` tabulates the choice. One
-`TaskGeometry` drives the twin's model, the task layer's reward and workspace rule, and the spec's
-`ee_box`, so those three agree by construction. On the real robot, place the tube where
+`TaskGeometry` drives the twin's model, the task layer's reward, workspace box and hard envelope,
+and the spec's `ee_box`, so those agree by construction. On the real robot, place the tube where
 `tube_xy` and `tube_bottom_z` say (torso frame), or pass a geometry that says where it is.
 """
 
@@ -37,6 +37,10 @@ class TaskGeometry:
     # 0.2 m in z, its floor above the tube's rim (so the hand never reaches into the tube).
     box_lower: tuple[float, float, float] = (0.49, -0.67, 0.29)
     box_upper: tuple[float, float, float] = (0.79, -0.37, 0.49)
+    # The hard envelope is the box grown by this per axis (x, y, z): at least the largest hand
+    # motion of one step (0.05 rad per joint) plus servo error from any pose an episode can be in,
+    # as `envelope.one_step_reach` computes it (0.095, 0.114, 0.097 for this box), rounded up.
+    hard_margin: tuple[float, float, float] = (0.10, 0.12, 0.10)
     # The start pose is redrawn until the hand is this far inside the box (metres).
     start_margin: float = 0.02
 
@@ -47,9 +51,25 @@ class TaskGeometry:
     def tube_rim_centre(self) -> np.ndarray:
         return np.array([self.tube_xy[0], self.tube_xy[1], self.tube_rim_z])
 
+    @property
+    def hard_lower(self) -> tuple[float, float, float]:
+        return tuple(round(lo - m, 9) for lo, m in zip(self.box_lower, self.hard_margin, strict=True))
+
+    @property
+    def hard_upper(self) -> tuple[float, float, float]:
+        return tuple(round(hi + m, 9) for hi, m in zip(self.box_upper, self.hard_margin, strict=True))
+
     def in_box(self, point, margin: float = 0.0) -> bool:
+        """Whether `point` is in the workspace box shrunk by `margin` (grown if negative)."""
         p = np.asarray(point, dtype=float)
         return bool(np.all(p >= np.add(self.box_lower, margin)) and np.all(p <= np.subtract(self.box_upper, margin)))
+
+    def in_hard_box(self, point, tolerance: float = 0.0) -> bool:
+        """Whether `point` is in the hard envelope's box grown by `tolerance` (bounds inclusive)."""
+        p = np.asarray(point, dtype=float)
+        return bool(
+            np.all(p >= np.subtract(self.hard_lower, tolerance)) and np.all(p <= np.add(self.hard_upper, tolerance))
+        )
 
     @classmethod
     def from_kwargs(cls, values: dict | None) -> TaskGeometry:
@@ -59,7 +79,10 @@ class TaskGeometry:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"unknown geometry field(s) {unknown}; known: {sorted(known)}")
-        for name in ("tube_xy", "box_lower", "box_upper"):
+        for name in ("tube_xy", "box_lower", "box_upper", "hard_margin"):
             if name in values:
                 values[name] = tuple(float(v) for v in values[name])
-        return cls(**values)
+        g = cls(**values)
+        if len(g.hard_margin) != 3 or min(g.hard_margin) < 0:
+            raise ValueError(f"hard_margin must be 3 non-negative metres (x, y, z), got {list(g.hard_margin)}")
+        return g

@@ -21,8 +21,10 @@ the tube placed where the geometry says):
         --env-kwargs '{"host": "baxter-ros.local", "tof_port": "/dev/ttyACM0"}'
 
 Without roslibpy, a rosbridge server, the robot's topics or the ToF's serial port, making the env
-raises `BaxterUnavailable` saying which is missing. Pass `hardware=` to drive anything else that
-implements `Hardware` (the tests pass a fake that records commands).
+raises `BaxterUnavailable` saying which is missing. The robot tracks no peg, so the twin's optional
+`state` observation entry is not offered: `state=True` raises `StateUnavailable`. Pass
+`hardware=` to drive anything else that implements `Hardware` (the tests pass a fake that records
+commands).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import threading
 import numpy as np
 
 from py_envs.baxter import arm
-from py_envs.baxter.backend import Backend, Guard, MoveResult
+from py_envs.baxter.backend import Backend, Guard, MoveResult, StateUnavailable
 from py_envs.baxter.geometry import TaskGeometry
 from py_envs.baxter.hardware import BaxterUnavailable, Hardware
 from py_envs.baxter.task import BaxterInsertionEnv
@@ -188,7 +190,13 @@ class BaxterInsertionRealEnv(BaxterInsertionEnv):
         max_steps: int = 20,
         render_mode: str | None = "rgb_array",
         hardware: Hardware | None = None,
+        state: bool = False,
     ):
+        if state:  # before any connection: the answer does not depend on the robot
+            raise StateUnavailable(
+                "state=True is not available on the real robot: nothing tracks the peg (its position and "
+                "velocity); serve py_envs/BaxterInsertionTwin-v0 with state=True for a state-based oracle"
+            )
         if hardware is None:
             from py_envs.baxter.rosbridge import RosbridgeHardware
 

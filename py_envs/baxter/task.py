@@ -8,12 +8,27 @@ arm and reads its sensors.
   The target is the observed `joints` plus the action (float64), as the spec's `joint_box` says.
 - Observation: Dict `{image: 64×64×3 uint8, joints: 6 float64}`; the image is the hand camera's
   frame centre-cropped to a square and area-resized (`camera.preprocess`), the joints are measured.
-- The one safety rule: before moving, the target is checked against the joint limits and, by
-  forward kinematics, the hand against the workspace box (the spec's `joint_box` and `ee_box`,
-  the same numbers). A target outside either is not executed: reward −1, terminated,
-  `info.termination = "workspace"`, `info.violation` says which. A hand that leaves the box by
-  more than 1 cm while moving (checked on the measured joints at every control tick; servo error
-  alone stays within that) ends the episode the same way.
+  With `state=True` it also holds `state`, 18 float64 for a state-based oracle (`STATE_LAYOUT`:
+  joints, the peg's position and velocity, the tube's rim centre and axis in the hand frame),
+  measured by the backend at the same instant; only the twin can (the robot tracks no peg: asking
+  it raises `StateUnavailable`). Off by default, so the pixel spec stays as it is.
+- The workspace rule (paper Sec. V-B: "if the end-effector left the designated workspace area,
+  the episode ended and a reward of −1 is assigned"), for the twin and the robot alike:
+  - The workspace box (the spec's `ee_box` `lower`/`upper`) is where episodes happen. A step whose
+    target puts the hand (forward kinematics of the target) outside it is executed; then the
+    episode ends: reward −1, terminated, `info.termination = "workspace"`, `info.violation`
+    starting `ee_box:`. The observation is the pose reached, with the hand outside the box, so the
+    −1 belongs to a state a V critic can see. The decision is on the target, what the spec lets a
+    planner guarantee; the measured hand is within servo error (≤ 1.7 cm, `envelope`) of it.
+  - Safety is a second, larger hard envelope (the spec's `joint_box` and the `ee_box`'s
+    `hard_lower`/`hard_upper`): the joint limits, and the box grown by `TaskGeometry.hard_margin`,
+    one step's largest hand motion plus servo error (`envelope`). A target outside it is not
+    executed: the same −1, terminated and `termination`, the arm holds, and `info.violation` says
+    which limit (`joint_limit:` or `hard_box:`). A hand that leaves the hard envelope by more than
+    1 cm while moving (checked on the measured joints at every control tick) is stopped and held,
+    and the episode ends the same way (`hard_box:`). The server enforces this whatever the agent
+    sends; with the default margin no legal action from a pose in the box is ever refused by the
+    hard box.
 - Reward otherwise: the inserted fraction of the peg from the ToF reading; at ≥ 0.9 the episode
   ends as a success (`termination = "success"`). After `max_steps` (20) it is truncated
   (`termination = "time_limit"`).
@@ -34,13 +49,22 @@ import numpy as np
 from gymnasium import spaces
 
 from py_envs.baxter import arm, camera, kinematics
-from py_envs.baxter.backend import Backend
+from py_envs.baxter.backend import Backend, StateUnavailable
 from py_envs.baxter.geometry import TaskGeometry
 from py_envs.baxter.reward import SUCCESS_REWARD, WORKSPACE_REWARD, insertion_fraction
 
 MAX_ACTION = 0.05
-GUARD_TOLERANCE = 0.01  # metres the measured hand may stray beyond the box while moving
+GUARD_TOLERANCE = 0.01  # metres the measured hand may stray beyond the hard envelope while moving
 START_TRIES = 1000
+# The `state` entry, in order: (name, length, unit and frame). Torso frame = the twin's world frame.
+STATE_LAYOUT = (
+    ("joints", 6, "rad: s0, s1, e0, e1, w0, w1 as measured (the `joints` entry)"),
+    ("peg_position", 3, "m, torso frame: the peg body's origin, the cylinder's centre"),
+    ("peg_velocity", 3, "m/s, torso frame: the linear velocity of that point"),
+    ("tube_rim_in_hand", 3, "m, hand frame: the centre of the tube's rim (its axis at the rim)"),
+    ("tube_axis_in_hand", 3, "unit vector, hand frame: the tube's axis, pointing out of the tube"),
+)
+STATE_SIZE = sum(n for _, n, _ in STATE_LAYOUT)
 
 
 def constraints(g: TaskGeometry) -> list[dict]:
@@ -60,27 +84,52 @@ def constraints(g: TaskGeometry) -> list[dict]:
             "tool": kinematics.tool(),
             "lower": list(g.box_lower),
             "upper": list(g.box_upper),
+            "hard_lower": list(g.hard_lower),
+            "hard_upper": list(g.hard_upper),
         },
     ]
 
 
-def violation(target: np.ndarray, g: TaskGeometry, margin: float = 0.0) -> str | None:
-    """Why a joint target may not be executed, or None when it may."""
+def joint_problem(target: np.ndarray) -> str | None:
     for name, value, lo, hi in zip(arm.NAMES, target, arm.LOWER, arm.UPPER, strict=True):
         if not lo <= value <= hi:
             return f"joint_limit: {name} target {value:.4f} outside [{lo:.4f}, {hi:.4f}]"
-    hand = kinematics.hand_position(target)
-    if not g.in_box(hand, margin):
-        return f"ee_box: hand {np.round(hand, 4).tolist()} outside {list(g.box_lower)}..{list(g.box_upper)}"
     return None
+
+
+def violation(target: np.ndarray, g: TaskGeometry) -> str | None:
+    """Why a joint target is beyond the hard envelope and may not be executed, or None."""
+    problem = joint_problem(target)
+    if problem is not None:
+        return problem
+    hand = kinematics.hand_position(target)
+    if not g.in_hard_box(hand):
+        return (
+            f"hard_box: target hand {np.round(hand, 4).tolist()} outside the hard envelope "
+            f"{list(g.hard_lower)}..{list(g.hard_upper)}; not executed"
+        )
+    return None
+
+
+def workspace_exit(target: np.ndarray, g: TaskGeometry) -> str | None:
+    """Why an executable target leaves the workspace box (and ends the episode), or None."""
+    hand = kinematics.hand_position(target)
+    if g.in_box(hand):
+        return None
+    return (
+        f"ee_box: target hand {np.round(hand, 4).tolist()} outside the workspace box "
+        f"{list(g.box_lower)}..{list(g.box_upper)}; executed"
+    )
 
 
 def start_pose_problem(pose: np.ndarray, g: TaskGeometry, need_view: bool = True) -> str | None:
     """Why a pose is not a start pose, or None."""
-    problem = violation(pose, g, margin=g.start_margin)
+    problem = joint_problem(pose)
     if problem is not None:
         return problem
     hand = kinematics.hand_position(pose)
+    if not g.in_box(hand, g.start_margin):
+        return f"ee_box: hand {np.round(hand, 4).tolist()} not {g.start_margin} m inside the workspace box"
     if hand[2] - g.string_length - g.peg_length < g.tube_rim_z + 0.01:
         return "the hanging peg would start below 1 cm above the tube's rim"
     if need_view and not camera.in_crop(kinematics.camera_pose(pose), g.tube_rim_centre()):
@@ -108,9 +157,16 @@ class BaxterInsertionEnv(gym.Env):
         geometry: TaskGeometry | None = None,
         max_steps: int = 20,
         render_mode: str | None = "rgb_array",
+        state: bool = False,
     ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
+        if state and not backend.has_state:
+            raise StateUnavailable(
+                f"state=True needs a backend that measures the peg; {type(backend).__name__} does not: "
+                "serve py_envs/BaxterInsertionTwin-v0 for the state entry"
+            )
+        self.with_state = bool(state)
         self.backend = backend
         self.geometry = geometry or TaskGeometry()
         self.max_steps = int(max_steps)
@@ -121,13 +177,14 @@ class BaxterInsertionEnv(gym.Env):
             "envserver_constraints": constraints(self.geometry),
         }
         self.action_space = spaces.Box(-MAX_ACTION, MAX_ACTION, (6,), np.float32)
-        self.observation_space = spaces.Dict(
-            {
-                "image": spaces.Box(0, 255, (camera.OBS_SIZE, camera.OBS_SIZE, 3), np.uint8),
-                # Every limit of the six joints lies within ±π (the tightest bound true of all).
-                "joints": spaces.Box(-np.pi, np.pi, (6,), np.float64),
-            }
-        )
+        entries = {
+            "image": spaces.Box(0, 255, (camera.OBS_SIZE, camera.OBS_SIZE, 3), np.uint8),
+            # Every limit of the six joints lies within ±π (the tightest bound true of all).
+            "joints": spaces.Box(-np.pi, np.pi, (6,), np.float64),
+        }
+        if self.with_state:
+            entries["state"] = spaces.Box(-np.inf, np.inf, (STATE_SIZE,), np.float64)
+        self.observation_space = spaces.Dict(entries)
         self._low = self.action_space.low.astype(np.float64)
         self._high = self.action_space.high.astype(np.float64)
         self._joints: np.ndarray | None = None
@@ -169,13 +226,16 @@ class BaxterInsertionEnv(gym.Env):
         problem = violation(target, self.geometry)
         extra: dict = {}
         if problem is None:
-            result = self.backend.move_to(target, self._hand_in_box)
+            result = self.backend.move_to(target, self._hand_in_hard_box)
             self._observe()
-            if result.stopped_by_guard or not self._hand_in_box(self._joints):
-                problem = "ee_box: the hand left the box while moving"
             extra["reached"] = result.reached
+            if result.stopped_by_guard or not self._hand_in_hard_box(self._joints):
+                problem = "hard_box: the measured hand left the hard envelope while moving; stopped and held there"
+            else:
+                problem = workspace_exit(target, self.geometry)
         if problem is not None:
-            # Not executed (or stopped): the observation is the pose the arm holds.
+            # A workspace exit (executed, observed outside the box) or a hard limit (not executed,
+            # or stopped: the observation is the pose the arm holds).
             reward, terminated, termination = WORKSPACE_REWARD, True, "workspace"
             extra["violation"] = problem
         else:
@@ -208,19 +268,21 @@ class BaxterInsertionEnv(gym.Env):
 
     # -- helpers -------------------------------------------------------------------------------
 
-    def _hand_in_box(self, joints: np.ndarray) -> bool:
-        # Measured joints settle within 0.0087 rad of an allowed target, a few mm of hand motion:
-        # the tolerance keeps that servo error from counting as leaving the box.
-        return self.geometry.in_box(kinematics.hand_position(joints), margin=-GUARD_TOLERANCE)
+    def _hand_in_hard_box(self, joints: np.ndarray) -> bool:
+        # Measured joints settle within 0.0087 rad of an allowed target, and overshoot a little on
+        # the way: the tolerance keeps that servo error from counting as leaving the envelope.
+        return self.geometry.in_hard_box(kinematics.hand_position(joints), tolerance=GUARD_TOLERANCE)
 
     def _observe(self) -> None:
         self._joints = np.asarray(self.backend.joints(), dtype=np.float64).copy()
         self._frame = self.backend.camera_frame()
         self._range = self.backend.range_m()
         self._obs = {"image": camera.preprocess(self._frame), "joints": self._joints.copy()}
+        if self.with_state:
+            self._obs["state"] = np.asarray(self.backend.state(), dtype=np.float64).copy()
 
     def _copy_obs(self) -> dict:
-        return {"image": self._obs["image"].copy(), "joints": self._obs["joints"].copy()}
+        return {k: v.copy() for k, v in self._obs.items()}
 
     def _info(self, success: bool) -> dict:
         return {

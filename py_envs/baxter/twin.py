@@ -11,7 +11,8 @@ The geometry is `TaskGeometry`'s (the full table is `py_envs/BAXTER_TWIN.md`); p
   top; peg a cylinder r 15 mm, 60 mm long, 20 g; its bottom hangs at z 0.202;
 - tube inner r 20 mm, 80 mm deep, axis at (0.607, −0.486) (4.2 cm from the hanging peg), floor
   at z 0.072, rim at 0.152; the rangefinder on its floor looks up;
-- workspace box for the hand x [0.49, 0.79], y [−0.67, −0.37], z [0.29, 0.49];
+- workspace box for the hand x [0.49, 0.79], y [−0.67, −0.37], z [0.29, 0.49]; hard envelope
+  x [0.39, 0.89], y [−0.79, −0.25], z [0.19, 0.59] (the box grown by one step's reach);
 - hand camera 320×200, vertical FOV 55.35°, centre crop 200×200, area resize 64×64.
 """
 
@@ -38,6 +39,7 @@ REST_S = 0.3  # simulated after reset so the string's stretch and the servos are
 class TwinBackend(Backend):
     reset_timeout_s = 10.0
     step_timeout_s = 5.0
+    has_state = True
 
     def __init__(self, geometry: TaskGeometry, shadows: bool = False, dwell_s: float = 0.2):
         self.geometry = geometry
@@ -49,6 +51,8 @@ class TwinBackend(Backend):
         self._peg_qpos = m.jnt_qposadr[m.joint("peg_free").id]
         self._peg_dof = m.jnt_dofadr[m.joint("peg_free").id]
         self._hand_site = m.site("hand").id
+        self._peg_body = m.body("peg").id
+        self._tube_body = m.body("tube").id
         self._tof = m.sensor_adr[m.sensor("tof").id]
         self._tick_steps = round(TICK_S / TIMESTEP)
         self._renderer = mujoco.Renderer(m, camera.HEIGHT, camera.WIDTH)
@@ -94,6 +98,23 @@ class TwinBackend(Backend):
         d.qpos[a + 3 : a + 7] = (1.0, 0.0, 0.0, 0.0)
         self._run(REST_S)
 
+    def state(self) -> np.ndarray:
+        """`task.STATE_LAYOUT`, read from MuJoCo's data of the state the last step stopped in."""
+        d, g = self.data, self.geometry
+        a = self._peg_dof
+        hand_rot = d.site_xmat[self._hand_site].reshape(3, 3)
+        tube_rot = d.xmat[self._tube_body].reshape(3, 3)
+        rim = d.xpos[self._tube_body] + g.tube_depth * tube_rot[:, 2]  # the body sits on the tube's floor
+        return np.concatenate(
+            [
+                self.joints(),
+                d.xpos[self._peg_body],
+                d.qvel[a : a + 3],  # a free joint's linear velocity: of the body origin, world frame
+                hand_rot.T @ (rim - d.site_xpos[self._hand_site]),
+                hand_rot.T @ tube_rot[:, 2],
+            ]
+        )
+
     def camera_frame(self) -> np.ndarray:
         self._renderer.update_scene(self.data, camera=self._camera, scene_option=self._scene_option)
         return self._renderer.render()
@@ -123,7 +144,8 @@ class TwinBackend(Backend):
 
 
 class BaxterInsertionTwinEnv(BaxterInsertionEnv):
-    """The task over `TwinBackend`. `geometry`: TaskGeometry fields to change (JSON-friendly)."""
+    """The task over `TwinBackend`. `geometry`: TaskGeometry fields to change (JSON-friendly);
+    `state=True` adds the `state` observation entry (`task.STATE_LAYOUT`)."""
 
     def __init__(
         self,
@@ -132,6 +154,7 @@ class BaxterInsertionTwinEnv(BaxterInsertionEnv):
         dwell_s: float = 0.2,
         max_steps: int = 20,
         render_mode: str | None = "rgb_array",
+        state: bool = False,
     ):
         g = TaskGeometry.from_kwargs(geometry)
-        super().__init__(TwinBackend(g, shadows=shadows, dwell_s=dwell_s), g, max_steps, render_mode)
+        super().__init__(TwinBackend(g, shadows=shadows, dwell_s=dwell_s), g, max_steps, render_mode, state)

@@ -194,24 +194,76 @@ def test_watchdog_thread_commands_the_hold_on_its_own():
     assert fake.closed
 
 
-def test_workspace_violation_sends_no_command_and_ends_the_episode():
-    # A box whose ceiling is 2.1 cm above the mean pose's hand: one step raising the hand leaves it.
-    q = arm.MEAN_POSE
-    ceiling = round(float(kinematics.hand_position(q)[2]) + 0.021, 4)
+def ceiling_env(fake: FakeBaxter, hard_z: float | None = None):
+    """A box whose ceiling is 2.1 cm above the mean pose's hand: one step raising the hand leaves it.
+    `hard_z`: the hard envelope's margin above the ceiling (x, y keep the default)."""
+    ceiling = round(float(kinematics.hand_position(arm.MEAN_POSE)[2]) + 0.021, 4)
+    geometry = {"box_upper": [0.79, -0.37, ceiling]}
+    if hard_z is not None:
+        geometry["hard_margin"] = [GEOMETRY.hard_margin[0], GEOMETRY.hard_margin[1], hard_z]
+    env = fake_env(fake, geometry=geometry)
+    obs, _ = env.reset(options={"start_pose": arm.MEAN_POSE.tolist()})
+    action = (0.05 * np.sign(kinematics.position_jacobian(obs["joints"])[2])).astype(np.float32)  # straight up
+    return env, obs, action, ceiling
+
+
+def test_a_step_leaving_the_box_is_sent_to_the_robot_and_observed_outside():
     fake = FakeBaxter()
-    env = fake_env(fake, geometry={"box_upper": [0.79, -0.37, ceiling]})
-    obs, _ = env.reset(options={"start_pose": q.tolist()})
-    action = (0.05 * np.sign(kinematics.position_jacobian(q)[2])).astype(np.float32)  # straight up, fastest
-    assert kinematics.hand_position(obs["joints"] + action)[2] > ceiling
+    env, obs, action, ceiling = ceiling_env(fake)
+    target = obs["joints"] + action
+    assert ceiling < kinematics.hand_position(target)[2] < env.geometry.hard_upper[2]
+    sent = len(fake.commands)
+    obs2, reward, terminated, truncated, info = env.step(action)
+    assert (reward, terminated, truncated) == (-1.0, True, False)
+    assert info["termination"] == "workspace" and info["is_success"] is False
+    assert info["violation"].startswith("ee_box") and info["reached"] is True
+    assert len(fake.commands) > sent and fake.commands[-1][2][:6] == pytest.approx(target.tolist())
+    assert np.max(np.abs(obs2["joints"] - target)) < arm.SETTLE_THRESHOLD  # the robot went there
+    assert np.array_equal(obs2["joints"], fake.joints6())
+    hand = kinematics.hand_position(obs2["joints"])
+    assert hand[2] > ceiling + 0.01 and not env.geometry.in_box(hand)
+    meta = env.metadata["envserver_constraints"][1]
+    assert meta["upper"][2] == ceiling and meta["hard_upper"][2] == pytest.approx(ceiling + GEOMETRY.hard_margin[2])
+    env.close()
+
+
+def test_a_target_beyond_the_hard_envelope_sends_no_command_and_ends_the_episode():
+    fake = FakeBaxter()
+    env, obs, action, ceiling = ceiling_env(fake, hard_z=0.005)
+    assert kinematics.hand_position(obs["joints"] + action)[2] > ceiling + 0.005
     sent, before = len(fake.commands), fake.joints6()
     obs2, reward, terminated, truncated, info = env.step(action)
     assert (reward, terminated, truncated) == (-1.0, True, False)
     assert info["termination"] == "workspace" and info["is_success"] is False
-    assert info["violation"].startswith("ee_box")
+    assert info["violation"].startswith("hard_box") and "not executed" in info["violation"]
     assert len(fake.commands) == sent  # nothing was sent to the robot
     assert np.array_equal(fake.joints6(), before)
     assert np.array_equal(obs2["joints"], obs["joints"])
-    assert env.metadata["envserver_constraints"][1]["upper"][2] == ceiling  # the spec says the same box
+    assert env.metadata["envserver_constraints"][1]["hard_upper"][2] == pytest.approx(ceiling + 0.005)
+    env.close()
+
+
+def test_a_hand_leaving_the_hard_envelope_while_moving_is_stopped_and_held():
+    # A faulty robot: once armed, it drives s1 0.3 rad away from every commanded position, the way
+    # that raises the hand (s1 down: dz/ds1 = -0.55 m/rad at the mean pose), as a servo fault might.
+    class Faulty(FakeBaxter):
+        offset = 0.0
+
+        def publish_joint_command(self, names, positions):
+            super().publish_joint_command(names, positions)
+            self.target[arm.NAMES[1]] = positions[1] - self.offset
+
+    fake = Faulty(speed=1.0)  # 0.01 rad, 5.5 mm of hand per 10 ms tick
+    env, *_ = ceiling_env(fake, hard_z=0.03)
+    fake.offset = 0.3
+    obs2, reward, terminated, truncated, info = env.step(np.zeros(6, np.float32))  # "stay where you are"
+    assert (reward, terminated, truncated, info["termination"]) == (-1.0, True, False, "workspace")
+    assert info["violation"].startswith("hard_box: the measured hand left the hard envelope")
+    hand = kinematics.hand_position(obs2["joints"])
+    # Stopped at the first reading beyond the envelope's 1 cm tolerance: one tick's travel past it.
+    guard_z = env.geometry.hard_upper[2] + 0.01
+    assert guard_z < hand[2] < guard_z + 0.006
+    assert fake.commands[-1][2][:6] == pytest.approx(obs2["joints"].tolist())  # held where it was measured
     env.close()
 
 
@@ -257,6 +309,8 @@ def test_spec_metadata_carries_the_real_timeouts_and_the_same_constraints_as_the
     kinds = [c["type"] for c in meta["envserver_constraints"]]
     assert kinds == ["joint_box", "ee_box"]
     assert meta["envserver_constraints"][1]["lower"] == list(GEOMETRY.box_lower)
+    assert meta["envserver_constraints"][1]["hard_lower"] == list(GEOMETRY.hard_lower)
+    assert meta["envserver_constraints"][1]["hard_upper"] == list(GEOMETRY.hard_upper)
     env.close()
 
 

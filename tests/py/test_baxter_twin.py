@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 import py_envs  # noqa: F401 - registers the ids
 from conftest import running
 from envserver import procs
-from py_envs.baxter import arm, camera, kinematics
+from py_envs.baxter import arm, camera, envelope, kinematics
 from py_envs.baxter.collect import collect
 from py_envs.baxter.demo import ScriptedDemonstrator
 from py_envs.baxter.geometry import TaskGeometry
@@ -143,26 +143,81 @@ def test_rangefinder_reading_falls_monotonically_as_the_peg_goes_in(twin):
     assert readings == pytest.approx(truth, abs=1e-3)  # it measures the peg's bottom face
 
 
-def test_target_outside_the_box_is_refused_and_the_arm_does_not_move(twin):
-    g = twin.geometry
-    # A start pose with the hand 2.5 cm under the box's ceiling, by Gauss-Newton on the hand position.
+def pose_under_the_ceiling(g: TaskGeometry, depth: float = 0.025) -> np.ndarray:
+    """A start pose with the hand `depth` under the box's ceiling, by Gauss-Newton on the hand position."""
     q = arm.MEAN_POSE.copy()
     goal = kinematics.hand_position(q)
-    goal[2] = g.box_upper[2] - 0.025
+    goal[2] = g.box_upper[2] - depth
     for _ in range(20):
         q += np.linalg.pinv(kinematics.position_jacobian(q)) @ (goal - kinematics.hand_position(q))
     assert start_pose_problem(q, g, need_view=False) is None
-    obs, _ = twin.reset(options={"start_pose": q.tolist()})
-    action = (0.05 * np.sign(kinematics.position_jacobian(obs["joints"])[2])).astype(np.float32)
-    assert kinematics.hand_position(obs["joints"] + action)[2] > g.box_upper[2]  # the target leaves the box
+    return q
+
+
+def up(joints) -> np.ndarray:
+    """The action raising the hand fastest: ±0.05 on every joint by the sign of its z lever."""
+    return (0.05 * np.sign(kinematics.position_jacobian(joints)[2])).astype(np.float32)
+
+
+def test_a_step_leaving_the_box_is_executed_and_observed_outside_then_ends_the_episode(twin):
+    g = twin.geometry
+    obs, _ = twin.reset(options={"start_pose": pose_under_the_ceiling(g).tolist()})
+    action = up(obs["joints"])
+    target = obs["joints"] + action
+    target_z = kinematics.hand_position(target)[2]
+    assert g.box_upper[2] + 0.02 < target_z < g.hard_upper[2]  # out of the box, inside the envelope
     d = twin.backend.data
-    qpos, sim_time = d.qpos.copy(), d.time
+    sim_time = d.time
     obs2, reward, terminated, truncated, info = twin.step(action)
     assert (reward, terminated, truncated) == (-1.0, True, False)
     assert info["termination"] == "workspace" and info["is_success"] is False
-    assert info["violation"].startswith("ee_box")
-    assert d.time == sim_time and np.array_equal(d.qpos, qpos)  # not one simulation step ran
-    assert np.array_equal(obs2["joints"], obs["joints"])
+    assert info["violation"].startswith("ee_box") and info["reached"] is True
+    assert d.time > sim_time  # the simulation ran: the step was executed
+    # The observation shows the arm at the target, within the servo's settle threshold...
+    assert np.max(np.abs(obs2["joints"] - target)) < arm.SETTLE_THRESHOLD
+    # ...and the hand outside the box: by the spec's chain, by MuJoCo's hand frame, in info.
+    for hand in (kinematics.hand_position(obs2["joints"]), twin.backend.hand_position(), info["hand_xyz"]):
+        assert not g.in_box(hand) and hand[2] > g.box_upper[2] + 0.015
+        assert hand[2] == pytest.approx(target_z, abs=0.005)
+
+
+def test_a_target_beyond_the_hard_envelope_is_not_executed():
+    # A hard envelope only 1 cm above the box's ceiling: one step up from 2.5 cm under it crosses it.
+    env = BaxterInsertionTwinEnv(geometry={"hard_margin": [0.1, 0.12, 0.01]})
+    try:
+        g = env.geometry
+        assert g.hard_upper[2] == pytest.approx(g.box_upper[2] + 0.01)
+        obs, _ = env.reset(options={"start_pose": pose_under_the_ceiling(g).tolist()})
+        action = up(obs["joints"])
+        assert kinematics.hand_position(obs["joints"] + action)[2] > g.hard_upper[2]
+        d = env.backend.data
+        qpos, sim_time = d.qpos.copy(), d.time
+        obs2, reward, terminated, truncated, info = env.step(action)
+        assert (reward, terminated, truncated) == (-1.0, True, False)
+        assert info["termination"] == "workspace" and info["is_success"] is False
+        assert info["violation"].startswith("hard_box") and "not executed" in info["violation"]
+        assert "reached" not in info
+        assert d.time == sim_time and np.array_equal(d.qpos, qpos)  # not one simulation step ran
+        assert np.array_equal(obs2["joints"], obs["joints"])
+        assert env.metadata["envserver_constraints"][1]["hard_upper"][2] == pytest.approx(g.box_upper[2] + 0.01)
+    finally:
+        env.close()
+
+
+def test_the_hard_margin_covers_one_steps_reach_from_any_pose_in_the_box():
+    g = TaskGeometry()
+    reach = envelope.one_step_reach(g.box_lower, g.box_upper, samples=100_000, seed=3)
+    assert reach["poses"] > 1000
+    total = reach["total"]
+    assert np.all(total <= np.array(g.hard_margin)), (total, g.hard_margin)
+    assert np.all(np.array(g.hard_margin) - total < 0.01), "the margin is the reach rounded up, not more"
+    # The analytic Jacobian it uses is the derivative of the chain's forward kinematics.
+    q = arm.MEAN_POSE + np.random.default_rng(2).normal(0.0, 0.3, (8, 6))
+    for analytic, pose in zip(envelope.batch_jacobian(q), q, strict=True):
+        assert analytic == pytest.approx(kinematics.position_jacobian(pose), abs=1e-8)
+    # One step of the fastest upward action from the mean pose moves the hand by a few cm, less than z's reach.
+    dz = kinematics.hand_position(arm.MEAN_POSE + up(arm.MEAN_POSE))[2] - kinematics.hand_position(arm.MEAN_POSE)[2]
+    assert 0.03 < dz <= reach["motion"][2]
 
 
 def test_a_target_outside_the_joint_limits_is_refused():
@@ -213,6 +268,8 @@ def test_served_spec_constraints_match_mujoco_and_the_task(twin):
     assert joint_box["action_integrates"] is True
     assert ee_box["type"] == "ee_box" and ee_box["obs_key"] == "joints"
     assert ee_box["lower"] == list(twin.geometry.box_lower) and ee_box["upper"] == list(twin.geometry.box_upper)
+    assert ee_box["hard_lower"] == pytest.approx(np.subtract(twin.geometry.box_lower, twin.geometry.hard_margin))
+    assert ee_box["hard_upper"] == pytest.approx(np.add(twin.geometry.box_upper, twin.geometry.hard_margin))
     # The advertised chain puts the hand where MuJoCo does, to 1e-6 m, over the whole joint range.
     model = twin.backend.model
     data = mujoco.MjData(model)
