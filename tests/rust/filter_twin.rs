@@ -1,6 +1,7 @@
 //! The served Baxter twin's constraints in Rust: its spec parses into FACTS.md's arm, the Rust
 //! forward kinematics agrees with the env's own `info.hand_xyz`, and the safety filter keeps an
-//! explorer that pushes out of the workspace from ever being refused by the env.
+//! explorer that pushes out of the workspace from ever leaving it (a workspace exit, which would
+//! end the episode).
 
 mod common;
 

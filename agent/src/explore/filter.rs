@@ -32,7 +32,8 @@
 //! error after a target on the boundary can do that), standing still is not safe either. The
 //! filter still runs steps 2–3, whose slacks steer back into the boxes, and returns an action
 //! that passes if it finds one; otherwise it returns 0 with [`Filtered::outside`] and
-//! [`Filtered::fell_back`] set: that 0 is *not* feasible, and the env will refuse it.
+//! [`Filtered::fell_back`] set: that 0 is *not* feasible, and the env ends the episode on it (a
+//! workspace exit, PROTOCOL.md §5).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
