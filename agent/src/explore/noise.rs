@@ -137,6 +137,48 @@ mod tests {
         assert_eq!(ou.x, vec![0.0]);
     }
 
+    /// Population std of the values.
+    fn std(xs: &[f64]) -> f64 {
+        let m = xs.iter().sum::<f64>() / xs.len() as f64;
+        (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn after_a_reset_the_first_sample_has_std_sigma_sqrt_dt() {
+        // x_0 = μ = 0, so x_1 = σ √dt ε whatever came before the reset.
+        for (sigma, dt) in [(0.5, 1.0), (0.5, 0.01), (0.2, 0.05)] {
+            let first: Vec<f64> = (0..4000u64)
+                .flat_map(|seed| {
+                    let mut ou = OrnsteinUhlenbeck::new(2, 0.15, sigma, dt, seed);
+                    (0..50).for_each(|_| drop(ou.sample()));
+                    ou.reset();
+                    ou.sample().into_iter().map(f64::from)
+                })
+                .collect();
+            let want = sigma * dt.sqrt();
+            assert!((std(&first) - want).abs() / want < 0.03, "σ {sigma} dt {dt}: {} vs {want}", std(&first));
+        }
+    }
+
+    #[test]
+    fn for_a_small_dt_the_stationary_std_is_sigma_over_sqrt_two_theta() {
+        // Var_∞ = σ² dt / (1 − (1 − θ dt)²) → σ² / (2θ) as dt → 0; at dt 0.01 the two differ by
+        // 0.08 %, far inside the tolerance. 6000 steps are 9 relaxation times 1/(θ dt) ≈ 667, so the
+        // last sample of each process is (e^{-18} close to) a stationary draw, independent of the others.
+        let (theta, sigma, dt) = (0.15, 0.5, 0.01);
+        let last: Vec<f64> = (0..1000u64)
+            .flat_map(|seed| {
+                let mut ou = OrnsteinUhlenbeck::new(4, theta, sigma, dt, seed);
+                (0..5999).for_each(|_| drop(ou.sample()));
+                ou.sample().into_iter().map(f64::from)
+            })
+            .collect();
+        let discrete = (sigma * sigma * dt / (1.0 - (1.0 - theta * dt).powi(2))).sqrt();
+        let continuous = sigma / (2.0 * theta).sqrt();
+        assert!((discrete - continuous).abs() / continuous < 1e-3);
+        assert!((std(&last) - continuous).abs() / continuous < 0.04, "{} vs {continuous}", std(&last));
+    }
+
     #[test]
     fn gaussian_has_its_sigma_and_perturbed_actions_stay_in_the_box() {
         let mut g = Gaussian::new(2, 0.3, 1);

@@ -319,6 +319,9 @@ pub struct ExploreConfig {
     pub sigma: f64,
     /// OU θ.
     pub theta: f64,
+    /// OU time step dt (the paper gives none; DESIGN.md).
+    #[serde(default = "one")]
+    pub dt: f64,
     /// Trajectory optimisation settings (`constrained` chooses SCP or L-BFGS).
     pub trajopt: TrajOptConfig,
 }
@@ -326,8 +329,12 @@ pub struct ExploreConfig {
 impl ExploreConfig {
     /// The paper's settings for `kind`.
     pub fn paper(kind: ExploreKind, horizon: usize, constrained: bool) -> Self {
-        Self { kind, sigma: 0.5, theta: 0.15, trajopt: TrajOptConfig::paper(horizon, constrained) }
+        Self { kind, sigma: 0.5, theta: 0.15, dt: 1.0, trajopt: TrajOptConfig::paper(horizon, constrained) }
     }
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// Builds the configured explorer for an env.
@@ -340,7 +347,7 @@ pub fn build(spec: &EnvSpec, cfg: &ExploreConfig, seed: u64) -> std::result::Res
     Ok(match cfg.kind {
         ExploreKind::Ou => Box::new(NoiseExplorer::new(
             "ou",
-            super::noise::OrnsteinUhlenbeck::new(dim, cfg.theta, cfg.sigma, 1.0, seed),
+            super::noise::OrnsteinUhlenbeck::new(dim, cfg.theta, cfg.sigma, cfg.dt, seed),
         )),
         ExploreKind::Gaussian => {
             Box::new(NoiseExplorer::new("gaussian", super::noise::Gaussian::new(dim, cfg.sigma, seed)))
