@@ -46,8 +46,12 @@ pub struct DdpgConfig {
     pub state: usize,
     /// Action size.
     pub action: usize,
-    /// Hidden sizes of actor, critic and reward head (paper: 400, 300).
+    /// Hidden sizes of the actor, and of the critic and reward head unless `critic_hidden` is
+    /// given (paper: 400, 300).
     pub hidden: Vec<usize>,
+    /// Hidden sizes of the critic and the reward head; `None`: `hidden`.
+    #[serde(default)]
+    pub critic_hidden: Option<Vec<usize>>,
     /// Q or V.
     pub critic: CriticKind,
     /// Discount γ.
@@ -78,6 +82,7 @@ impl DdpgConfig {
             state,
             action,
             hidden: vec![400, 300],
+            critic_hidden: None,
             critic,
             gamma: 0.99,
             tau: 0.001,
@@ -165,8 +170,9 @@ impl Ddpg {
             CriticKind::Q => cfg.state + cfg.action,
             CriticKind::V => cfg.state,
         };
-        let critic_sizes: Vec<usize> = [critic_in].iter().chain(h).chain(&[1]).copied().collect();
-        let reward_sizes: Vec<usize> = [cfg.state].iter().chain(h).chain(&[1]).copied().collect();
+        let hc = cfg.critic_hidden.as_ref().unwrap_or(h);
+        let critic_sizes: Vec<usize> = [critic_in].iter().chain(hc).chain(&[1]).copied().collect();
+        let reward_sizes: Vec<usize> = [cfg.state].iter().chain(hc).chain(&[1]).copied().collect();
         let fb = cfg.final_bound;
         let actor = Net::new("actor", &actor_sizes, fb, seed, device)?;
         let actor_target = Net::new("actor", &actor_sizes, fb, seed, device)?;

@@ -31,6 +31,8 @@ use std::time::{Duration, Instant};
 
 use indexmap::IndexMap;
 
+use crate::train::{RunConfig, RunDir};
+
 /// Why an experiment could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum ExperimentError {
@@ -100,7 +102,7 @@ pub struct ExperimentConfig {
     /// Servers to start, one per key.
     #[serde(default)]
     pub server: Option<ServerConfig>,
-    /// `agent train` flags shared by every method.
+    /// `agent train` flags shared by every method (checked as [`RunConfig`] when loaded).
     #[serde(default)]
     pub train: toml::Table,
     /// Methods by name: their own `agent train` flags (over `train`'s).
@@ -147,7 +149,23 @@ impl ExperimentConfig {
         if let Some(bad) = cfg.methods.keys().find(|m| m.is_empty() || m.contains(['/', '\\', ' '])) {
             return Err(err(format!("method name {bad:?} must be a plain directory name")));
         }
+        for name in cfg.methods.keys() {
+            // Every method's settings are parsed here, so a typo or a wrong type fails before any run.
+            cfg.method_config(name).map_err(|e| err(format!("[train] + [methods.{name}]: {e}")))?;
+        }
         Ok(cfg)
+    }
+
+    /// A method's flags: the shared `[train]` table with the method's own over it.
+    fn method_flags(&self, method: &str) -> toml::Table {
+        let mut flags = self.train.clone();
+        flags.extend(self.methods.get(method).cloned().unwrap_or_default());
+        flags
+    }
+
+    /// A method's settings ([`RunConfig`]), parsed as `agent train` parses its `--config`.
+    pub fn method_config(&self, method: &str) -> Result<RunConfig, crate::train::RunConfigError> {
+        RunConfig::from_table(&self.method_flags(method))
     }
 
     /// Every run: seed by seed, each seed's methods in file order, so an experiment stopped
@@ -155,12 +173,15 @@ impl ExperimentConfig {
     pub fn runs(&self) -> Vec<RunSpec> {
         let mut out = Vec::new();
         for &seed in &self.seeds {
-            for (method, table) in &self.methods {
-                let mut flags = self.train.clone();
-                flags.extend(table.clone());
-                let episodes = flags.get("episodes").and_then(toml::Value::as_integer).unwrap_or(10) as u64;
+            for method in self.methods.keys() {
+                let flags = self.method_flags(method);
                 let dir = self.out.join(method).join(format!("seed{seed}"));
-                out.push(RunSpec { method: method.clone(), seed, dir, flags, episodes });
+                let config = RunConfig {
+                    seed,
+                    out: dir.clone(),
+                    ..self.method_config(method).expect("checked when the file was loaded")
+                };
+                out.push(RunSpec { method: method.clone(), seed, dir, flags, episodes: config.episodes, config });
             }
         }
         out
@@ -176,8 +197,10 @@ pub struct RunSpec {
     pub seed: u64,
     /// Its directory.
     pub dir: PathBuf,
-    /// Its `agent train` flags.
+    /// Its `agent train` flags as the file gives them (written to its train.toml).
     pub flags: toml::Table,
+    /// Its settings, with its seed and directory.
+    pub config: RunConfig,
     /// Episodes it trains.
     pub episodes: u64,
 }
@@ -185,7 +208,7 @@ pub struct RunSpec {
 impl RunSpec {
     /// Rows in its metrics CSV so far (episodes finished).
     pub fn episodes_done(&self) -> u64 {
-        crate::train::metrics_rows(&self.dir.join("metrics.csv"))
+        RunDir::new(&self.dir).rows()
     }
 
     /// Finished: every episode in the CSV. The CSV is the committed evidence; checkpoints
@@ -198,7 +221,7 @@ impl RunSpec {
     /// before its first checkpoint): `--resume` must start it over.
     pub fn orphaned(&self) -> bool {
         let done = self.episodes_done();
-        done > 0 && done < self.episodes && crate::train::latest_checkpoint(&self.dir).is_none()
+        done > 0 && done < self.episodes && RunDir::new(&self.dir).checkpoint().is_none()
     }
 
     /// Moves an orphaned run's CSV and log aside as `metrics.csv.abandoned-<unix>` and
@@ -206,7 +229,7 @@ impl RunSpec {
     pub fn set_aside(&self) -> std::io::Result<Vec<PathBuf>> {
         let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let mut moved = Vec::new();
-        for name in ["metrics.csv", "log.txt"] {
+        for name in [crate::train::METRICS, "log.txt"] {
             let from = self.dir.join(name);
             if from.exists() {
                 let to = self.dir.join(format!("{name}.abandoned-{now}"));
@@ -512,7 +535,30 @@ mod tests {
         assert_eq!(runs[0].flags["horizon"].as_integer(), Some(5), "a method's flag wins");
         assert_eq!(runs[1].flags["horizon"].as_integer(), Some(1));
         assert_eq!((runs[0].episodes, runs[0].dir.clone()), (7, PathBuf::from("o/b/seed3")));
+        assert_eq!((runs[0].config.horizon, runs[1].config.horizon, runs[1].config.seed), (5, 1, 3));
+        assert_eq!((runs[0].config.out.clone(), runs[0].config.episodes), (PathBuf::from("o/b/seed3"), 7));
+        let defaults = config("out = \"o\"\nseeds = [0]\n[methods.a]\n").unwrap().runs();
+        assert_eq!(defaults[0].episodes, RunConfig::default().episodes, "episodes default as agent train's do");
         assert_eq!(c.envs, ["rlenv/mock"]);
+    }
+
+    #[test]
+    fn the_committed_runs_compare_equal_to_their_experiment_files_settings() {
+        // run.json files written by `agent train` before RunConfig existed: resuming them with the
+        // experiment file's settings must find the same run.
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut compared = 0;
+        for file in ["configs/cheetah-pixels.toml", "configs/baxter-table1.toml"] {
+            let cfg = ExperimentConfig::load(&repo.join(file)).unwrap();
+            for r in cfg.runs() {
+                let dir = RunDir::new(repo.join(&r.dir));
+                if dir.run_json().exists() {
+                    assert_eq!(dir.load_config().unwrap().comparable(), r.config.comparable(), "{}", r.dir.display());
+                    compared += 1;
+                }
+            }
+        }
+        assert!(compared >= 10, "only {compared} committed runs found");
     }
 
     #[test]
@@ -527,5 +573,11 @@ mod tests {
         assert!(e.contains("at least one seed"), "{e}");
         let e = config("out = \"o\"\nseed = [0]\n[methods.a]\n").unwrap_err().to_string();
         assert!(e.contains("unknown field `seed`"), "{e}");
+        let e = config("out = \"o\"\nseeds = [0]\n[train]\nepisodes = 3\n[methods.a]\nhorizn = 3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("[methods.a]") && e.contains("`horizn` is not a setting"), "{e}");
+        let e = config("out = \"o\"\nseeds = [0]\n[train]\nhorizon = \"x\"\n[methods.a]\n").unwrap_err().to_string();
+        assert!(e.starts_with("experiment config ") && e.contains("--horizon"), "{e}");
     }
 }

@@ -121,6 +121,15 @@ impl Replay {
         self.pushed += 1;
     }
 
+    /// Marks the newest transition as the end of a cut-off episode (a restarted env server took
+    /// the rest), as if it had been pushed truncated.
+    pub fn mark_last_truncated(&mut self) {
+        if self.len > 0 {
+            let j = (self.head + self.capacity - 1) % self.capacity;
+            self.truncated[j] = 1;
+        }
+    }
+
     /// Adds an episode given as its `T + 1` states, `T` actions and rewards, and how it ended.
     pub fn push_episode(
         &mut self,
@@ -322,6 +331,23 @@ mod tests {
         let flags: Vec<(bool, bool)> = (0..3).map(|i| (r.get(i).terminated, r.get(i).truncated)).collect();
         assert_eq!(flags, vec![(false, false), (false, false), (true, false)]);
         assert_eq!(r.get(2).z_next, vec![3.0]);
+        // A cut-off episode pushed step by step: only its newest transition, also across the ring's wrap.
+        let mut ring = Replay::new(3, 1, 1, 0);
+        (0..4).for_each(|k| {
+            ring.push(&Transition {
+                z: vec![k as f32],
+                a: vec![0.0],
+                r: 0.0,
+                z_next: vec![0.0],
+                terminated: false,
+                truncated: false,
+            })
+        });
+        ring.mark_last_truncated();
+        assert_eq!(
+            (0..3).map(|i| (ring.get(i).z[0], ring.get(i).truncated)).collect::<Vec<_>>(),
+            [(1.0, false), (2.0, false), (3.0, true)]
+        );
     }
 
     #[test]

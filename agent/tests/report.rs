@@ -460,8 +460,39 @@ fn return_table_matches_hand_means() {
     for (c, (mean, std)) in cells.iter().zip([(0.5, 0.0), (0.2, 0.0), (0.0, 0.0), (0.375, 0.125)]) {
         assert!(close(c.mean, mean, 1e-12) && close(c.std, std, 1e-12) && c.runs == 2, "{c:?} vs {mean} ± {std}");
     }
-    assert!(md.contains("| Method | ‖a_plan − π(z)‖ | Ψ error | filter interventions | wall (min) |"), "{md}");
-    assert!(md.contains("| a | 0.50 ± 0.00 | 0.20 ± 0.00 | 0.00 ± 0.00 | 0.50 ± 0.00 |"), "{md}");
+    // These CSVs predate psi_error_still: it reads NaN, and no run has a value to show.
+    assert_eq!(d.psi_error_still.runs, 0, "{:?}", d.psi_error_still);
+    assert!(
+        md.contains(
+            "| Method | ‖a_plan − π(z)‖ | Ψ error | Ψ error of \"no change\" | filter interventions | wall (min) |"
+        ),
+        "{md}"
+    );
+    assert!(md.contains("| a | 0.50 ± 0.00 | 0.20 ± 0.00 | — | 0.00 ± 0.00 | 0.50 ± 0.00 |"), "{md}");
     let e = ReturnTable::compute(&exp, &ReturnOptions { blocks: 0 }).unwrap_err();
     assert!(matches!(e, ReportError::InvalidBlocks), "{e}");
+}
+
+#[test]
+fn the_no_change_error_sits_beside_psi_error_and_old_files_are_left_out() {
+    let tmp = TempDir::new("still");
+    // seed0 carries psi_error_still 0.4, 0.6, 0.4, … (mean 0.5 over 10 rows); seed1 predates the column.
+    let mut text = csv_text(&rows(10, |_| 1.0, 0.0)).replacen('\n', ",psi_error_still\n", 1);
+    text = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| match i {
+            0 => format!("{l}\n"),
+            i => format!("{l},{}\n", if i % 2 == 1 { 0.4 } else { 0.6 }),
+        })
+        .collect();
+    fs::create_dir_all(tmp.0.join("m").join("seed0")).unwrap();
+    fs::write(tmp.0.join("m").join("seed0").join("metrics.csv"), text).unwrap();
+    write_run(&tmp.0.join("m").join("seed1"), &rows(10, |_| 1.0, 0.0));
+    let t = ReturnTable::compute(&load(&tmp.0).expect("load"), &ReturnOptions::default()).expect("table");
+    let d = &t.diagnostics[0];
+    assert!(close(d.psi_error_still.mean, 0.5, 1e-12) && d.psi_error_still.runs == 1, "{:?}", d.psi_error_still);
+    assert!(close(d.psi_error.mean, 0.2, 1e-12) && d.psi_error.runs == 2, "{:?}", d.psi_error);
+    let md = t.to_markdown();
+    assert!(md.contains("| m | 0.50 ± 0.00 | 0.20 ± 0.00 | 0.50 ± 0.00 ‡ n = 1 | 0.00 ± 0.00 |"), "{md}");
 }

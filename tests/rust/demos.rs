@@ -39,3 +39,59 @@ fn the_embedding_trains_on_episodes_the_server_recorded() {
     assert!(last < 0.9 * first, "loss {first:.3} → {last:.3}");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn vector_demonstrations_seed_the_replay_buffer_without_an_embedding() {
+    let dir = std::env::temp_dir().join(format!("rlenv-vecdemos-{}", random_hex(8)));
+    let dir_arg = dir.to_str().unwrap().to_owned();
+    let mut recorder = Server::start("py_envs/Mock-v0", &unique_key("vecdemos"), &["--record", &dir_arg]);
+    let mut env = ZenohEnv::connect(&recorder.key, recorder.client()).unwrap();
+    // Seeds 5 and 7 with a = −x/2 (x = 0 after one step: successes), seed 6 pushed to x = 0.6 (fails).
+    let policy = |seed: u64, x: &[f64]| -> Vec<f32> {
+        match seed {
+            6 => vec![0.3, -0.3],
+            _ => x.iter().map(|v| (-v / 2.0) as f32).collect(),
+        }
+    };
+    for seed in 5..8u64 {
+        env.reset(Some(seed)).unwrap();
+        let mut m = MockModel::reset(seed, 2, 4, 4);
+        for _ in 0..10 {
+            let a = policy(seed, &m.x);
+            m.step(&a);
+            env.step(action(&a)).unwrap();
+        }
+    }
+    drop(env);
+    assert_eq!(recorder.terminate(), Some(0));
+    let server = Server::start("py_envs/Mock-v0", &unique_key("vecdemos-train"), &[]);
+    let out = dir.join("run");
+    let done = std::process::Command::new(env!("CARGO_BIN_EXE_agent"))
+        .args(["train", "--env", &server.key, "--connect", &server.endpoint, "--obs-key", "vec"])
+        .args(["--demos", &dir_arg, "--demo-successes", "5", "--episodes", "1", "--iterations", "0"])
+        .args(["--eval-episodes", "0", "--checkpoint-every", "1"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{stderr}");
+    assert!(stderr.contains("only 2 successful demonstrations"), "{stderr}");
+    let replay = agent::replay::Replay::load(&out.join("checkpoint/replay.safetensors"), 3, 2).unwrap();
+    // The two successes, whole and in order, then the run's own episode.
+    let mut k = 0;
+    for seed in [5u64, 7] {
+        let mut m = MockModel::reset(seed, 2, 4, 4);
+        for t in 0..10 {
+            let got = replay.get(k);
+            let z = m.vec();
+            let a = policy(seed, &m.x);
+            let (r, _, _) = m.step(&a);
+            assert_eq!((got.z, got.a.clone(), got.z_next), (z, a, m.vec()), "seed {seed} step {t}");
+            assert!((got.r as f64 - r).abs() < 1e-6 && !got.terminated && got.truncated == (t == 9));
+            k += 1;
+        }
+    }
+    assert!(replay.len() > 20 && replay.len() <= 30, "{} transitions", replay.len());
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -182,3 +182,70 @@ fn agent_diagnose_reads_the_runs_buffer_and_traces_the_policy() {
     assert!(trace.iter().all(|l| l.contains("π [") && l.matches(['+', '-']).count() >= 4), "{text}");
     std::fs::remove_dir_all(out).unwrap();
 }
+
+/// The mock's return from a reset with `seed` under `policy` (10 steps unless it terminates), by
+/// its closed form.
+fn mock_return(seed: u64, policy: impl Fn(&[f64]) -> Vec<f32>) -> f64 {
+    let mut m = MockModel::reset(seed, 2, 4, 4);
+    let mut total = 0.0;
+    for _ in 0..10 {
+        let a = policy(&m.x);
+        let (r, terminated, _) = m.step(&a);
+        total += r;
+        if terminated {
+            break;
+        }
+    }
+    total
+}
+
+#[test]
+fn ddpg_from_the_state_learns_the_mocks_closed_form_policy() {
+    // x′ = 0.5 x + a, r = −‖x′‖²: a = −x/2 is optimal (return 0); doing nothing costs ‖x₀‖²/3.
+    // The actor starts near a = 0 (output layer in ±3e-3), so it must learn to beat that. Trained
+    // after every step, as SB3's DDPG, with a warm-up; small networks keep it to seconds.
+    let server = Server::start("py_envs/Mock-v0", &unique_key("learn"), &[]);
+    let out = std::env::temp_dir().join(format!("rlenv-learn-{}", agent::env::random_hex(6)));
+    let status = Command::new(env!("CARGO_BIN_EXE_agent"))
+        .args(["train", "--env", &server.key, "--connect", &server.endpoint, "--obs-key", "vec"])
+        .args(["--explore", "gaussian", "--sigma", "0.3", "--episodes", "60", "--eval-episodes", "3"])
+        .args(["--updates-per-step", "4", "--warmup-steps", "50", "--batch", "32", "--gamma", "0.5"])
+        .args(["--tau", "0.01", "--actor-lr", "1e-3", "--actor-hidden", "64,64", "--critic-hidden", "64,64"])
+        .args(["--psi-hidden", "32", "--threads", "1"])
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let rows = rows_of(&out.join("metrics.csv"));
+    assert_eq!(rows.len(), 60);
+    // Warm-up: no update (Ψ's loss is 0) until 50 env steps have been taken.
+    for r in &rows {
+        match r.env_steps {
+            s if s < 50 => assert_eq!(r.psi_loss, 0.0, "episode {} trained during the warm-up", r.episode),
+            s if s >= 60 => assert!(r.psi_loss > 0.0, "episode {} did not train", r.episode),
+            _ => {}
+        }
+        assert!(r.psi_error_still > 0.0 && r.psi_error.is_finite(), "{r:?}");
+    }
+    // The evaluation episodes of the last 5 training episodes against the closed form on the
+    // same resets (seed 1_000_000_007 + 97 e + k, the trainer's evaluation seeds).
+    let (mut learned, mut idle) = (0.0, 0.0);
+    for r in &rows[55..] {
+        learned += r.eval_return;
+        idle += (0..3u64).map(|k| mock_return(1_000_000_007 + r.episode * 97 + k, |_| vec![0.0; 2])).sum::<f64>() / 3.0;
+    }
+    let best: f64 =
+        (0..3u64).map(|k| mock_return(1_000_000_007 + k, |x| x.iter().map(|v| (-v / 2.0) as f32).collect())).sum();
+    assert!(best > -1e-9, "a = −x/2 reaches x = 0 at once (up to float32 actions): {best}");
+    eprintln!(
+        "learn: mean evaluation return {:.4} over the last 5 episodes; doing nothing {:.4}",
+        learned / 5.0,
+        idle / 5.0
+    );
+    // Seeds 0-3 of these settings end at 0.08-0.25 of doing nothing's cost; an actor that learned
+    // nothing stays at 1.
+    assert!(learned / 5.0 > 0.4 * idle / 5.0, "learned {} vs doing nothing {}", learned / 5.0, idle / 5.0);
+    std::fs::remove_dir_all(out).unwrap();
+}

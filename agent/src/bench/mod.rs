@@ -2,6 +2,7 @@
 //! reports a ratio, since these machines are shared and noisy.
 
 pub mod batch;
+pub mod collect;
 pub mod fleet;
 pub mod learn;
 pub mod plan;

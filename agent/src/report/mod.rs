@@ -201,6 +201,8 @@ pub enum Column {
     PsiLoss,
     /// `psi_error`.
     PsiError,
+    /// `psi_error_still` (NaN where a file predates it).
+    PsiErrorStill,
     /// `time_env`.
     TimeEnv,
     /// `time_embed`.
@@ -217,7 +219,7 @@ pub enum Column {
 
 impl Column {
     /// Every numeric column, in CSV order.
-    pub const ALL: [Column; 14] = [
+    pub const ALL: [Column; 15] = [
         Column::EnvSteps,
         Column::ExploreReturn,
         Column::EvalReturn,
@@ -226,6 +228,7 @@ impl Column {
         Column::MeanPlanDeviation,
         Column::PsiLoss,
         Column::PsiError,
+        Column::PsiErrorStill,
         Column::TimeEnv,
         Column::TimeEmbed,
         Column::TimePlan,
@@ -235,7 +238,7 @@ impl Column {
     ];
 
     /// The CSV names of [`Column::ALL`].
-    pub const NAMES: [&'static str; 14] = [
+    pub const NAMES: [&'static str; 15] = [
         "env_steps",
         "explore_return",
         "eval_return",
@@ -244,6 +247,7 @@ impl Column {
         "mean_plan_deviation",
         "psi_loss",
         "psi_error",
+        "psi_error_still",
         "time_env",
         "time_embed",
         "time_plan",
@@ -269,6 +273,7 @@ impl Column {
             Column::MeanPlanDeviation => e.mean_plan_deviation,
             Column::PsiLoss => e.psi_loss,
             Column::PsiError => e.psi_error,
+            Column::PsiErrorStill => e.psi_error_still,
             Column::TimeEnv => e.time_env,
             Column::TimeEmbed => e.time_embed,
             Column::TimePlan => e.time_plan,

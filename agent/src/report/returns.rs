@@ -76,6 +76,9 @@ pub struct Diagnostics {
     pub plan_deviation: ReturnCell,
     /// `psi_error`: Ψ's multi-step latent error on each new episode before training on it.
     pub psi_error: ReturnCell,
+    /// `psi_error_still`: the same error for predicting "no change", the baseline Ψ must beat
+    /// (runs whose files predate the column are left out).
+    pub psi_error_still: ReturnCell,
     /// `filter_interventions` per episode.
     pub filter_interventions: ReturnCell,
     /// `wall_time` of the last row, in minutes.
@@ -137,6 +140,15 @@ impl ReturnTable {
                     method: m.name.clone(),
                     plan_deviation: whole(Column::MeanPlanDeviation),
                     psi_error: whole(Column::PsiError),
+                    psi_error_still: {
+                        // Files written before the column read NaN: drop those rows, then runs left empty.
+                        let series: Vec<Vec<f64>> = m
+                            .runs
+                            .iter()
+                            .map(|r| r.series(Column::PsiErrorStill).into_iter().filter(|v| v.is_finite()).collect())
+                            .collect();
+                        cell(&series, Block { start: 0, end: usize::MAX })
+                    },
                     filter_interventions: whole(Column::FilterInterventions),
                     wall_minutes: over_runs(&walls),
                 }
@@ -172,17 +184,17 @@ impl ReturnTable {
             s.push_str("\n‡ n = k: only k of the method's runs have reached this block; the cell is over those k.\n");
         }
         s.push_str(
-            "\n| Method | ‖a_plan − π(z)‖ | Ψ error | filter interventions | wall (min) |\n|---|---:|---:|---:|---:|\n",
+            "\n| Method | ‖a_plan − π(z)‖ | Ψ error | Ψ error of \"no change\" | filter interventions | wall (min) |\n|---|---:|---:|---:|---:|---:|\n",
         );
         for (d, r) in self.diagnostics.iter().zip(&self.rows) {
-            let cells = [&d.plan_deviation, &d.psi_error, &d.filter_interventions, &d.wall_minutes]
+            let cells = [&d.plan_deviation, &d.psi_error, &d.psi_error_still, &d.filter_interventions, &d.wall_minutes]
                 .map(|c| cell_text(c, r.runs, 2));
             s.push_str(&line(&[vec![d.method.clone()], cells.to_vec()].concat()));
         }
         s.push_str(
             "\nDiagnostics: per run, the mean over its episodes of `mean_plan_deviation` (‖a_plan − π(z)‖ per \
              step; for OU the noise), `psi_error` (Ψ's multi-step latent error on each new episode before \
-             training on it) and `filter_interventions` (per episode), and its total `wall_time`; mean ± std \
+             training on it) beside `psi_error_still` (the same error of predicting no change, z_{t+k} = z_t) and `filter_interventions` (per episode), and its total `wall_time`; mean ± std \
              over runs (ddof = 0).\n",
         );
         s

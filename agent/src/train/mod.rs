@@ -5,25 +5,36 @@
 //! observation when it is a float box), or the frozen embedding of an image observation, with
 //! `stack` latents stacked (`[z_{t−k+1} … z_t]`; at a reset the first latent fills the stack).
 //!
+//! With `updates_per_step` (SB3's and rl-zoo's DDPG) training runs after every env step
+//! instead of after the episode, each transition in the buffer as soon as it is made; Ψ's
+//! `psi_error` of an episode is then measured after Ψ has trained on part of it. Before
+//! `warmup_steps` exploration steps nothing is trained.
+//!
 //! Every episode's reset seed is a function of the run's seed and the episode index, so a run
-//! resumed from a checkpoint ([`Trainer::save_checkpoint`]) meets the same env episodes.
+//! resumed from a checkpoint ([`Trainer::save_checkpoint`]) meets the same env episodes. Built
+//! from a [`RunConfig`] ([`Trainer::from_config`]) and run in a [`RunDir`].
 
+mod build;
+pub mod config;
 mod diagnose;
 mod encoder;
 mod reconnect;
 mod resume;
+mod rundir;
 
 use std::time::{Duration, Instant};
 
 use candle_core::{Device, Tensor};
 
+pub use config::{seed_for, RunConfig, RunConfigError};
 pub use diagnose::{Diagnosis, Group, Outcome, TraceStep};
 pub use encoder::Encoder;
-use encoder::{probe_latent, Stacked};
+use encoder::Stacked;
 pub use resume::{latest_checkpoint, metrics_rows, CHECKPOINT_DIR};
+pub use rundir::{RunDir, RunDirError, METRICS, RUN};
 
-use crate::ddpg::{Ddpg, DdpgConfig};
-use crate::dynamics::{Dynamics, DynamicsConfig};
+use crate::ddpg::Ddpg;
+use crate::dynamics::Dynamics;
 use crate::env::{encode_f64, EnvError, Space, StepReply, Value, ZenohEnv};
 use crate::explore::filter::SafetyFilter;
 use crate::explore::{Explorer, Nets, Objective, StepContext};
@@ -48,29 +59,9 @@ pub enum TrainError {
     /// A checkpoint could not be written or read.
     #[error("{0}")]
     Checkpoint(String),
-}
-
-/// The settings of a training run.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct TrainConfig {
-    /// Training iterations (Ψ + critic + actor + targets) after each episode (paper: 1000).
-    pub iterations: usize,
-    /// Minibatch size.
-    pub batch: usize,
-    /// Replay capacity.
-    pub replay: usize,
-    /// Evaluation episodes after each training episode.
-    pub eval_episodes: usize,
-    /// Steps Ψ is unrolled for the multi-step latent error diagnostic.
-    pub psi_error_steps: usize,
-    /// Seed of everything.
-    pub seed: u64,
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        Self { iterations: 1000, batch: 64, replay: 1_000_000, eval_episodes: 1, psi_error_steps: 5, seed: 0 }
-    }
+    /// The run's directory cannot be used as asked.
+    #[error(transparent)]
+    RunDir(#[from] RunDirError),
 }
 
 /// One episode's row of metrics (the CSV's columns, in order).
@@ -117,11 +108,19 @@ pub struct EpisodeMetrics {
     /// (which rule, and where); empty otherwise.
     #[serde(default)]
     pub violation: String,
+    /// The same k-step error as `psi_error` for predicting "no change" (ẑ_{t+k} = z_t, newest
+    /// latent) on the same episode: the baseline a useful Ψ beats. NaN in files that predate it.
+    #[serde(default = "not_recorded")]
+    pub psi_error_still: f64,
+}
+
+fn not_recorded() -> f64 {
+    f64::NAN
 }
 
 impl EpisodeMetrics {
     /// The CSV's columns, in order (a test holds them to the fields).
-    pub const COLUMNS: [&'static str; 19] = [
+    pub const COLUMNS: [&'static str; 20] = [
         "episode",
         "env_steps",
         "explore_return",
@@ -141,9 +140,10 @@ impl EpisodeMetrics {
         "time_eval",
         "wall_time",
         "violation",
+        "psi_error_still",
     ];
     /// Columns a file written before they existed may lack; they read as their defaults.
-    pub const OPTIONAL: [&'static str; 1] = ["violation"];
+    pub const OPTIONAL: [&'static str; 2] = ["violation", "psi_error_still"];
 }
 
 /// Counters that continue across checkpoints.
@@ -173,7 +173,7 @@ pub struct Trainer {
     pub filter: Option<SafetyFilter>,
     /// Which planning objective (the reward head is trained only for f_r+Q).
     pub objective: Objective,
-    cfg: TrainConfig,
+    cfg: RunConfig,
     /// Where the joints are, for the planner's and the filter's constraints.
     joint_box: Option<JointBox>,
     center: Vec<f64>,
@@ -186,54 +186,8 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// Sets up networks sized for the env and the encoder.
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        env: ZenohEnv,
-        encoder: Encoder,
-        ddpg_cfg: impl Fn(usize, usize) -> DdpgConfig,
-        explorer: Box<dyn Explorer>,
-        filter: Option<SafetyFilter>,
-        objective: Objective,
-        cfg: TrainConfig,
-    ) -> Result<Self, TrainError> {
-        let (low, high) = env
-            .spec()
-            .action_space
-            .box_bounds()
-            .ok_or_else(|| TrainError::Config("DDPG needs a box action space".into()))?;
-        let m = low.len();
-        let first = env.spec().observation_space.clone();
-        let latent = probe_latent(&encoder, &first)?;
-        let state = latent * encoder.stack();
-        let ddpg = Ddpg::new(ddpg_cfg(state, m), cfg.seed, &Device::Cpu)?;
-        let psi = Dynamics::new(DynamicsConfig::paper(latent, encoder.stack(), m), cfg.seed + 10, &Device::Cpu)?;
-        let replay = Replay::new(cfg.replay, state, m, cfg.seed + 20);
-        let joint_box = JointBox::from_spec(env.spec()).map_err(|e| TrainError::Config(e.to_string()))?;
-        let center = low.iter().zip(&high).map(|(l, h)| (l + h) / 2.0).collect();
-        let half = low.iter().zip(&high).map(|(l, h)| (h - l) / 2.0).collect();
-        Ok(Self {
-            env,
-            encoder,
-            ddpg,
-            psi,
-            replay,
-            explorer,
-            filter,
-            objective,
-            cfg,
-            joint_box,
-            center,
-            half,
-            progress: Progress::default(),
-            session_start: Instant::now(),
-            wall_at_start: 0.0,
-            reconnect: None,
-        })
-    }
-
     /// The run's settings.
-    pub fn config(&self) -> &TrainConfig {
+    pub fn config(&self) -> &RunConfig {
         &self.cfg
     }
 
@@ -272,6 +226,10 @@ impl Trainer {
         self.explorer.reset();
         let mut deviations = Vec::new();
         let mut episode: Vec<Transition> = Vec::new();
+        // With updates per step, each transition enters the buffer as it is made and training
+        // runs between steps; otherwise the episode enters whole and training follows it.
+        let per_step = self.cfg.updates_per_step.filter(|&n| n > 0);
+        let (mut psi_total, mut updates) = (0.0, 0usize);
         // `None`: a restarted server took the episode with it (see `reconnect`).
         let last: Option<StepReply> = loop {
             let z = stack.state();
@@ -293,6 +251,9 @@ impl Trainer {
             let Some(step) = self.step_env(&self.wire(&action))? else {
                 if let Some(cut) = episode.last_mut() {
                     cut.truncated = true;
+                    if per_step.is_some() {
+                        self.replay.mark_last_truncated();
+                    }
                 }
                 break None;
             };
@@ -309,6 +270,14 @@ impl Trainer {
                 truncated: step.truncated,
             });
             m.explore_return += step.reward;
+            if let Some(n) = per_step {
+                self.replay.push(episode.last().expect("pushed"));
+                let t = Instant::now();
+                if let Some(loss) = self.train_iterations(n, self.progress.env_steps + episode.len() as u64)? {
+                    (psi_total, updates) = (psi_total + loss, updates + n);
+                }
+                m.time_learn += t.elapsed().as_secs_f64();
+            }
             if step.terminated || step.truncated {
                 break Some(step);
             }
@@ -316,8 +285,10 @@ impl Trainer {
         };
         // The episode enters the buffer whole, so a run killed mid-episode leaves no partial one
         // behind the checkpoint.
-        m.psi_error = self.psi_error(&episode)?;
-        episode.iter().for_each(|t| self.replay.push(t));
+        (m.psi_error, m.psi_error_still) = (self.psi_error(&episode)?, self.psi_error_still(&episode));
+        if per_step.is_none() {
+            episode.iter().for_each(|t| self.replay.push(t));
+        }
         self.progress.env_steps += episode.len() as u64;
         match &last {
             Some(last) => {
@@ -328,9 +299,15 @@ impl Trainer {
             None => m.termination = INTERRUPTED.to_owned(),
         }
         self.progress.workspace_exits += (m.termination == "workspace") as u64;
-        let t = Instant::now();
-        m.psi_loss = self.learn()?;
-        m.time_learn = t.elapsed().as_secs_f64();
+        m.psi_loss = match per_step {
+            Some(_) => psi_total / updates.max(1) as f64,
+            None => {
+                let t = Instant::now();
+                let loss = self.learn()?;
+                m.time_learn = t.elapsed().as_secs_f64();
+                loss
+            }
+        };
         let t = Instant::now();
         (m.eval_return, m.eval_success) = self.evaluate()?;
         m.time_eval = t.elapsed().as_secs_f64();
@@ -354,16 +331,36 @@ impl Trainer {
         Ok(errors.last().copied().unwrap_or(0.0))
     }
 
-    /// The per-episode training iterations; returns Ψ's mean loss.
+    /// The "no change" error beside [`Trainer::psi_error`]: ẑ_{t+k} = z_t, same k, same episode.
+    pub fn psi_error_still(&self, episode: &[Transition]) -> f64 {
+        let Some(last) = episode.last() else { return 0.0 };
+        let states: Vec<Vec<f32>> = episode.iter().map(|t| t.z.clone()).chain([last.z_next.clone()]).collect();
+        let actions: Vec<Vec<f32>> = episode.iter().map(|t| t.a.clone()).collect();
+        let k = self.cfg.psi_error_steps.min(episode.len());
+        let errors = crate::pretrain::still_error(&[(&states, &actions)], self.psi.config().latent, k);
+        errors.last().copied().unwrap_or(0.0)
+    }
+
+    /// The per-episode training iterations (none before `warmup_steps` env steps, or with
+    /// `updates_per_step`, which trains in [`Trainer::episode`]); returns Ψ's mean loss.
     pub fn learn(&mut self) -> Result<f64, TrainError> {
-        if self.replay.len() < self.cfg.batch || self.cfg.iterations == 0 {
+        if self.cfg.updates_per_step.is_some_and(|n| n > 0) {
             return Ok(0.0);
+        }
+        Ok(self.train_iterations(self.cfg.iterations, self.progress.env_steps)?.unwrap_or(0.0))
+    }
+
+    /// `n` training iterations (Ψ, critic, actor, r̂ for f_r+Q, targets) once `env_steps` have
+    /// reached the warm-up and the buffer holds a batch; Ψ's mean loss, `None` when none ran.
+    fn train_iterations(&mut self, n: usize, env_steps: u64) -> Result<Option<f64>, TrainError> {
+        if self.replay.len() < self.cfg.batch || n == 0 || env_steps < self.cfg.warmup_steps {
+            return Ok(None);
         }
         let latent = self.psi.config().latent;
         let state = self.psi.config().state();
         let v_critic = self.ddpg.config().critic == crate::ddpg::CriticKind::V;
         let mut total = 0.0;
-        for _ in 0..self.cfg.iterations {
+        for _ in 0..n {
             let b = self.replay.sample(self.cfg.batch, &Device::Cpu)?;
             let newest = b.z_next.narrow(1, state - latent, latent)?;
             total += self.psi.update(&b.z, &b.a, &newest)? as f64;
@@ -375,7 +372,7 @@ impl Trainer {
             }
             self.ddpg.update_targets()?;
         }
-        Ok(total / self.cfg.iterations as f64)
+        Ok(Some(total / n as f64))
     }
 
     /// Deterministic episodes with π; mean return and whether the last one succeeded.

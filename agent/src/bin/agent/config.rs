@@ -69,31 +69,12 @@ fn flags_of(cmd: &clap::Command, path: &Path, command: &str) -> Result<Vec<Strin
         std::fs::read_to_string(path).map_err(|e| ConfigError::File { path: p.clone(), message: e.to_string() })?;
     let table: toml::Table =
         text.parse().map_err(|e| ConfigError::File { path: p.clone(), message: format!("{e}") })?;
-    let mut out = Vec::new();
-    for (key, value) in table {
-        let long = key.replace('_', "-");
-        let arg = cmd.get_arguments().find(|a| a.get_long() == Some(long.as_str()) && long != "config");
-        let Some(arg) = arg else {
-            return Err(ConfigError::Unknown { path: p, key, command: command.to_owned() });
-        };
-        let values = match value {
-            toml::Value::Array(items) => items,
-            v => vec![v],
-        };
-        for v in values {
-            let text = match v {
-                toml::Value::String(s) => s,
-                other => other.to_string(),
-            };
-            match arg.get_action().takes_values() {
-                true => out.extend([format!("--{long}"), text]),
-                // A switch: `resume = true` sets it, `false` leaves it off.
-                false if text == "true" => out.push(format!("--{long}")),
-                false => {}
-            }
+    agent::train::config::toml_flags(cmd, &table, &["config"]).map_err(|e| match e {
+        agent::train::RunConfigError::Unknown(key) => {
+            ConfigError::Unknown { path: p, key, command: command.to_owned() }
         }
-    }
-    Ok(out)
+        other => ConfigError::File { path: p, message: other.to_string() },
+    })
 }
 
 #[cfg(test)]
@@ -122,14 +103,56 @@ mod tests {
         let p = file("explore = \"trajopt\"\nhorizon = 5\nconstrained = false\nobs_key = \"vec\"\nconnect = [\"tcp/a:1\", \"tcp/b:2\"]\nresume = true\n");
         let path = p.to_str().unwrap();
         let a = train(&["agent", "train", "--config", path]);
-        assert_eq!(a.explore, agent::explore::ExploreKind::Trajopt);
-        assert_eq!((a.horizon, a.constrained, a.resume), (5, false, true));
-        assert_eq!(a.obs_key.as_deref(), Some("vec"));
+        assert_eq!(a.run.explore, agent::explore::ExploreKind::Trajopt);
+        assert_eq!((a.run.horizon, a.run.constrained, a.resume), (5, false, true));
+        assert_eq!(a.run.obs_key.as_deref(), Some("vec"));
         assert_eq!(a.conn.connect, ["tcp/a:1", "tcp/b:2"]);
         let a = train(&["agent", "train", "--horizon", "7", &format!("--config={path}"), "--constrained", "true"]);
-        assert_eq!((a.horizon, a.constrained), (7, true), "the command line wins, before or after --config");
-        assert_eq!(a.episodes, 10, "flags the file leaves out keep their defaults");
+        assert_eq!((a.run.horizon, a.run.constrained), (7, true), "the command line wins, before or after --config");
+        assert_eq!(a.run.episodes, 10, "flags the file leaves out keep their defaults");
         std::fs::remove_file(p).unwrap();
+    }
+
+    #[test]
+    fn a_list_is_one_value_of_a_comma_flag_and_the_command_line_replaces_it() {
+        let p = file("actor-hidden = [64, 32]\npsi_hidden = [16]\nupdates-per-step = 1\n");
+        let path = p.to_str().unwrap();
+        let a = train(&["agent", "train", "--config", path]);
+        assert_eq!((a.run.actor_hidden, a.run.psi_hidden, a.run.updates_per_step), (vec![64, 32], vec![16], Some(1)));
+        let a = train(&["agent", "train", "--config", path, "--actor-hidden", "8"]);
+        assert_eq!(a.run.actor_hidden, [8], "the command line replaces the file's list");
+        std::fs::remove_file(p).unwrap();
+    }
+
+    #[test]
+    fn every_flag_of_agent_train_is_explained_in_help() {
+        let cmd = crate::Cli::command();
+        let train = cmd.find_subcommand("train").unwrap();
+        let mut longs = Vec::new();
+        for arg in train.get_arguments() {
+            let long = arg.get_long().unwrap_or(arg.get_id().as_str()).to_owned();
+            let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+            assert!(!help.trim().is_empty(), "--{long} has no help");
+            longs.push(long);
+        }
+        for new in [
+            "ou-dt",
+            "gamma",
+            "tau",
+            "actor-lr",
+            "critic-lr",
+            "reward-lr",
+            "psi-lr",
+            "actor-hidden",
+            "critic-hidden",
+            "psi-hidden",
+            "warmup-steps",
+            "updates-per-step",
+            "batch",
+            "iterations",
+        ] {
+            assert!(longs.iter().any(|l| l == new), "--{new} is not a flag of agent train");
+        }
     }
 
     #[test]

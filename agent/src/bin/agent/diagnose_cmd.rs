@@ -6,7 +6,9 @@ use std::path::PathBuf;
 use agent::env::ZenohEnv;
 use clap::Args;
 
-use crate::train_cmd::{build, load_run_args, set_threads};
+use agent::train::{RunDir, Trainer};
+
+use crate::train_cmd::set_threads;
 use crate::Conn;
 
 /// `agent diagnose`'s flags.
@@ -36,15 +38,15 @@ pub struct DiagnoseArgs {
 
 /// Prints the diagnosis and the traces.
 pub fn diagnose(d: DiagnoseArgs) -> Result<(), String> {
-    let mut a = load_run_args(&d.run)?;
-    a.conn = d.conn.clone();
-    // The checkpoint's buffer replaces whatever build would seed.
+    let run = RunDir::new(&d.run);
+    let mut a = run.load_config().map_err(|e| e.to_string())?;
+    // The checkpoint's buffer replaces whatever the demonstrations would seed.
     a.demos = None;
     set_threads(1);
-    let dir = agent::train::latest_checkpoint(&d.run)
-        .ok_or_else(|| format!("{} has no checkpoint yet; nothing to diagnose", d.run.display()))?;
+    let dir =
+        run.checkpoint().ok_or_else(|| format!("{} has no checkpoint yet; nothing to diagnose", d.run.display()))?;
     let env = ZenohEnv::connect(&d.conn.env, d.conn.config()).map_err(|e| e.to_string())?;
-    let mut trainer = build(&a, env)?;
+    let mut trainer = Trainer::from_config(&a, env).map_err(|e| e.to_string())?;
     trainer.load_checkpoint(&dir).map_err(|e| e.to_string())?;
     let r = trainer.diagnose(d.replay_episodes, d.k).map_err(|e| e.to_string())?;
     println!(

@@ -4,7 +4,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
-mod bench_collect;
 mod config;
 mod diagnose_cmd;
 mod pretrain_cmd;
@@ -188,7 +187,7 @@ enum BenchCommand {
     },
     /// Env steps collected per second by each explorer (learning excluded) beside the env's own
     /// rate with random actions, and the time per step split into env, embedding and planning.
-    Collect(bench_collect::CollectArgs),
+    Collect(CollectArgs),
     /// Planning time per call (initial plan + 20 iterations) for several horizons, unconstrained
     /// (L-BFGS) and constrained (SCP), beside torch.optim.LBFGS on the same weights.
     Plan {
@@ -215,6 +214,38 @@ enum BenchCommand {
         #[arg(long)]
         no_torch: bool,
     },
+}
+
+/// `agent bench collect`'s flags.
+#[derive(Args)]
+struct CollectArgs {
+    #[command(flatten)]
+    conn: Conn,
+    /// A pretrained embedding; without it, states are a freshly initialised embedding of
+    /// --image-key (same cost), or the --obs-key vector.
+    #[arg(long)]
+    embedding: Option<PathBuf>,
+    /// The image entry to embed when no --embedding is given; `none` uses --obs-key instead.
+    #[arg(long, default_value = "image")]
+    image_key: String,
+    /// Latents per state for the fresh embedding (Baxter 1, cheetah 3).
+    #[arg(long, default_value_t = 1)]
+    stack: usize,
+    /// Vector observation entry, with --image-key none.
+    #[arg(long)]
+    obs_key: Option<String>,
+    /// Planning horizon of the trajopt explorers.
+    #[arg(long, default_value_t = 3)]
+    horizon: usize,
+    /// Episodes per explorer.
+    #[arg(long, default_value_t = 5)]
+    episodes: u64,
+    /// Explorers to time.
+    #[arg(long, value_delimiter = ',', default_value = "ou,gaussian,trajopt-unconstrained,trajopt-constrained")]
+    explorers: Vec<String>,
+    /// Print a Markdown table.
+    #[arg(long)]
+    markdown: bool,
 }
 
 /// `agent plot`'s flags.
@@ -376,7 +407,22 @@ fn run(cli: Cli) -> Result<(), EnvError> {
             };
             print!("{}", bench::learn::table(threads, &candle, torch.as_ref()));
         }
-        Command::Bench { which: BenchCommand::Collect(args) } => bench_collect::run(args).map_err(EnvError::Usage)?,
+        Command::Bench { which: BenchCommand::Collect(c) } => {
+            train_cmd::set_threads(1);
+            let cfg = bench::collect::CollectBenchConfig {
+                env: c.conn.env.clone(),
+                client: c.conn.config(),
+                embedding: c.embedding,
+                image_key: c.image_key,
+                stack: c.stack,
+                obs_key: c.obs_key,
+                horizon: c.horizon,
+                episodes: c.episodes,
+                explorers: c.explorers,
+            };
+            let rows = bench::collect::run(&cfg).map_err(EnvError::Usage)?;
+            print!("{}", bench::collect::table(&cfg, &rows, c.markdown));
+        }
         Command::Bench {
             which: BenchCommand::Plan { env, connect, horizons, calls, torch_python, torch_script, no_torch },
         } => {

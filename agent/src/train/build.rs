@@ -1,0 +1,181 @@
+//! [`Trainer::from_config`]: the encoder, the explorer, the safety filter, DDPG, Ψ (fresh or
+//! pretrained) and the replay buffer (seeded with demonstrations) that a [`RunConfig`] describes,
+//! each random part from its own named stream of the run's seed ([`seed_for`]).
+
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::Device;
+
+use super::config::{seed_for, RunConfig};
+use super::encoder::probe_latent;
+use super::{Encoder, Progress, TrainError, Trainer};
+use crate::ddpg::{Ddpg, DdpgConfig};
+use crate::dynamics::{Dynamics, DynamicsConfig};
+use crate::env::record::Recording;
+use crate::env::ZenohEnv;
+use crate::explore::{ExploreConfig, TrajOptConfig};
+use crate::kinematics::JointBox;
+use crate::pretrain::DemoEpisode;
+use crate::replay::Replay;
+
+fn config_err(e: impl std::fmt::Display) -> TrainError {
+    TrainError::Config(e.to_string())
+}
+
+impl Trainer {
+    /// The trainer `cfg` describes, on a connected env.
+    pub fn from_config(cfg: &RunConfig, env: ZenohEnv) -> Result<Self, TrainError> {
+        Self::from_config_with(cfg, env, None)
+    }
+
+    /// [`Trainer::from_config`] with `encoder` instead of the one `cfg` names (benchmarks time
+    /// a fresh embedding where no pretrained one exists).
+    pub fn from_config_with(cfg: &RunConfig, env: ZenohEnv, encoder: Option<Encoder>) -> Result<Self, TrainError> {
+        let spec = env.spec().clone();
+        let (low, high) = spec.action_space.box_bounds().ok_or_else(|| config_err("DDPG needs a box action space"))?;
+        let m = low.len();
+        let trajopt = TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
+        let explore = ExploreConfig {
+            trajopt,
+            sigma: cfg.sigma,
+            theta: cfg.theta,
+            dt: cfg.ou_dt,
+            ..ExploreConfig::paper(cfg.explore, cfg.horizon, cfg.constrained)
+        };
+        let explorer = crate::explore::build(&spec, &explore, seed_for(cfg.seed, "explore")).map_err(config_err)?;
+        let filter =
+            match cfg.filter {
+                true => Some(crate::explore::filter::SafetyFilter::from_spec(&spec).map_err(config_err)?.ok_or_else(
+                    || config_err("--filter true needs an env with a joint_box (position-delta control)"),
+                )?),
+                false => None,
+            };
+        let pretrained = match &cfg.embedding {
+            Some(dir) => Some(crate::pretrain::Pretrained::load(dir).map_err(config_err)?),
+            None => None,
+        };
+        let (named, pretrained_psi) = match pretrained {
+            Some(p) => {
+                if p.spec_sha256 != spec.hash() {
+                    eprintln!(
+                        "agent: note: the embedding in {} was pretrained on recordings of another env spec",
+                        cfg.embedding.as_ref().expect("given").display()
+                    );
+                }
+                let enc = Encoder::Image { key: p.cfg.image_key.clone(), tcn: Box::new(p.tcn), stack: p.cfg.stack };
+                (enc, Some(p.psi))
+            }
+            None => (Encoder::Vector { key: cfg.obs_key.clone() }, None),
+        };
+        let encoder = encoder.unwrap_or(named);
+        let latent = probe_latent(&encoder, &spec.observation_space)?;
+        let state = latent * encoder.stack();
+        let ddpg_cfg = DdpgConfig {
+            hidden: cfg.actor_hidden.clone(),
+            critic_hidden: Some(cfg.critic_hidden.clone()),
+            gamma: cfg.gamma,
+            tau: cfg.tau,
+            actor_lr: cfg.actor_lr,
+            critic_lr: cfg.critic_lr,
+            reward_lr: cfg.reward_lr,
+            anchor_v: cfg.anchor_v,
+            critic_weight_decay: cfg.critic_weight_decay,
+            ..DdpgConfig::paper(state, m, cfg.critic)
+        };
+        let ddpg = Ddpg::new(ddpg_cfg, seed_for(cfg.seed, "ddpg"), &Device::Cpu)?;
+        let psi_cfg = DynamicsConfig {
+            hidden: cfg.psi_hidden.clone(),
+            lr: cfg.psi_lr,
+            ..DynamicsConfig::paper(latent, encoder.stack(), m)
+        };
+        let psi = Dynamics::new(psi_cfg, seed_for(cfg.seed, "psi"), &Device::Cpu)?;
+        if let (Some(pre), true) = (&pretrained_psi, cfg.pretrained_psi) {
+            let sizes = |c: &DynamicsConfig| (c.latent, c.stack, c.action, c.hidden.clone());
+            if sizes(pre.config()) != sizes(psi.config()) {
+                return Err(config_err(format!(
+                    "the pretrained Ψ in {} has (latent, stack, action, hidden) {:?}, this run needs {:?}; pass --pretrained-psi false or matching --psi-hidden",
+                    cfg.embedding.as_ref().expect("given").display(),
+                    sizes(pre.config()),
+                    sizes(psi.config())
+                )));
+            }
+            psi.params().copy_from(pre.params())?;
+        }
+        let replay = Replay::new(cfg.replay, state, m, seed_for(cfg.seed, "replay"));
+        let joint_box = JointBox::from_spec(&spec).map_err(config_err)?;
+        let center = low.iter().zip(&high).map(|(l, h)| (l + h) / 2.0).collect();
+        let half = low.iter().zip(&high).map(|(l, h)| (h - l) / 2.0).collect();
+        let mut trainer = Self {
+            env,
+            encoder,
+            ddpg,
+            psi,
+            replay,
+            explorer,
+            filter,
+            objective: cfg.objective,
+            cfg: cfg.clone(),
+            joint_box,
+            center,
+            half,
+            progress: Progress::default(),
+            session_start: Instant::now(),
+            wall_at_start: 0.0,
+            reconnect: None,
+        };
+        if let Some(dir) = &cfg.demos {
+            let episodes = trainer.demo_episodes(dir, &low, &high)?;
+            let n = crate::pretrain::seed_replay(&mut trainer.replay, &episodes, cfg.demo_successes);
+            if n < cfg.demo_successes {
+                eprintln!("agent: note: only {n} successful demonstrations in {}", dir.display());
+            }
+        }
+        Ok(trainer)
+    }
+
+    /// The recordings in `dir` as this trainer's states: embedded images, or the vector
+    /// observation itself.
+    fn demo_episodes(&self, dir: &Path, low: &[f64], high: &[f64]) -> Result<Vec<DemoEpisode>, TrainError> {
+        let recs = crate::pretrain::open_recordings(dir).map_err(config_err)?;
+        match &self.encoder {
+            Encoder::Image { key, tcn, stack } => {
+                crate::pretrain::demo_episodes(tcn, &recs, key.as_deref(), *stack, low, high).map_err(config_err)
+            }
+            Encoder::Vector { key } => {
+                recs.iter().map(|rec| self.vector_demo(rec, key.as_deref()).map_err(|e| demo_err(rec, e))).collect()
+            }
+        }
+    }
+
+    /// One recording with a vector observation: its `[T+1, d]` observations are the states.
+    fn vector_demo(&self, rec: &Recording, key: Option<&str>) -> Result<DemoEpisode, String> {
+        let (state, m) = (self.psi.config().state(), self.psi.config().action);
+        let t = rec.steps();
+        let obs = rec.obs(key).map_err(|e| e.to_string())?;
+        let values = obs.to_f32_vec();
+        if values.len() != (t + 1) * state {
+            return Err(format!("its observations {:?} are not {} states of {state} for {t} steps", obs.shape, t + 1));
+        }
+        let raw = rec.array("action").map_err(|e| e.to_string())?.to_f64_vec();
+        if raw.len() != t * m {
+            return Err(format!("{} action values for {t} steps of {m}-dimensional actions", raw.len()));
+        }
+        let actions: Vec<Vec<f64>> = raw.chunks_exact(m.max(1)).map(<[f64]>::to_vec).collect();
+        let last = |name: &str| -> Result<bool, String> {
+            Ok(rec.array(name).map_err(|e| e.to_string())?.to_f64_vec().last().is_some_and(|&v| v != 0.0))
+        };
+        Ok(DemoEpisode {
+            states: values.chunks_exact(state).map(<[f32]>::to_vec).collect(),
+            actions: self.normalise_actions(&actions),
+            rewards: rec.rewards().map_err(|e| e.to_string())?.into_iter().map(|r| r as f32).collect(),
+            terminated: last("terminated")?,
+            truncated: last("truncated")?,
+            success: last("is_success")?,
+        })
+    }
+}
+
+fn demo_err(rec: &Recording, message: String) -> TrainError {
+    TrainError::Config(format!("demonstration {}: {message}", rec.path.display()))
+}

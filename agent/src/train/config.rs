@@ -1,0 +1,323 @@
+//! [`RunConfig`]: every setting of a training run in one typed struct. It is `agent train`'s
+//! flags (beside the connection and the per-invocation ones: threads, `--resume`, `--config`,
+//! `--reconnect`), the keys of a `--config` file and of an experiment's `[train]` and method
+//! tables, and what a run's `run.json` stores. Defaults are DESIGN.md's table.
+//!
+//! TOML keys are the long flag names, with `-` or `_` (`anchor-v = true`, `demo_successes = 5`);
+//! a list is one comma-separated value (`actor-hidden = [400, 300]`) or, for flags that repeat,
+//! one flag per item. [`RunConfig::from_table`] reads a table through the same flag parser, so a
+//! key means in an experiment exactly what it means to `agent train`.
+//!
+//! Random numbers come from named streams ([`seed_for`]) of the run's seed. Runs before named
+//! streams used `seed`, `seed + 10`, `seed + 20` and `seed + 30` for the networks, Ψ, the replay
+//! sampler and the explorer, so every run's random numbers differ from a run of the same flags
+//! before that change (episode reset seeds are unchanged).
+
+use std::path::PathBuf;
+
+use clap::{CommandFactory, FromArgMatches};
+
+use crate::ddpg::CriticKind;
+use crate::explore::{ExploreKind, Objective};
+
+/// Every setting of a training run (see the module's docs). A key missing from a stored
+/// `run.json` (a setting added since the run began) reads as its default.
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct RunConfig {
+    /// Exploration strategy.
+    #[arg(long, value_enum, default_value = "ou")]
+    pub explore: ExploreKind,
+    /// Noise scale σ of OU or Gaussian exploration, in normalised action units (paper: 0.5, tuned on
+    /// cheetah).
+    #[arg(long, default_value_t = 0.5)]
+    pub sigma: f64,
+    /// Mean reversion θ of OU exploration (paper: 0.15).
+    #[arg(long, default_value_t = 0.15)]
+    pub theta: f64,
+    /// Time step dt of OU exploration: x ← x + θ(μ − x)dt + σ√dt ε. The paper gives none;
+    /// baselines/SB3 use 0.01 (std ≈ 0.22 after 20 steps), rllab 1 (std → σ/√(θ(2 − θ)) ≈ 0.95).
+    /// The process restarts at 0 every episode.
+    #[arg(long, default_value_t = 1.0)]
+    pub ou_dt: f64,
+    /// Trajectory optimisation respects the env's joint and Cartesian boxes (SCP) or only the
+    /// action box (the paper's L-BFGS).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub constrained: bool,
+    /// Pass every executed action through the safety filter (envs with a joint box).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub filter: bool,
+    /// Critic: Q(z, a) or V(z) with the policy gradient through Ψ.
+    #[arg(long, value_enum, default_value = "q")]
+    pub critic: CriticKind,
+    /// L2 weight decay of the critic (Lillicrap et al. used 1e-2; with Adam and small TD errors it
+    /// shrinks the critic to a constant, so 0 by default).
+    #[arg(long, default_value_t = 0.0)]
+    pub critic_weight_decay: f64,
+    /// V critic: also fit V(Ψ(z, a)) to the same target as V(z′), Ψ frozen (not in the paper;
+    /// without it the bootstrap and the actor read V only where it is never trained, and on the
+    /// Baxter twin V grew far beyond any return; see RESULTS.md).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub anchor_v: bool,
+    /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
+    #[arg(long, value_enum, default_value = "q")]
+    pub objective: Objective,
+    /// Planning horizon H (H+1 planned actions).
+    #[arg(long, default_value_t = 3)]
+    pub horizon: usize,
+    /// Episodes to train in all (a resumed run stops at the same total).
+    #[arg(long, default_value_t = 10)]
+    pub episodes: u64,
+    /// Training iterations (Ψ, critic, actor, targets) after each episode (paper: 1000). Ignored
+    /// when --updates-per-step is given.
+    #[arg(long, default_value_t = 1000)]
+    pub iterations: usize,
+    /// Train this many iterations after every env step instead of --iterations after each
+    /// episode (SB3's and rl-zoo's DDPG: 1 per step); the step's transition is in the buffer first.
+    #[arg(long, value_name = "N")]
+    pub updates_per_step: Option<usize>,
+    /// Env steps before any training: until the run has taken this many exploration steps
+    /// (demonstrations not counted) actions still come from the explorer, but nothing is updated.
+    #[arg(long, default_value_t = 0)]
+    pub warmup_steps: u64,
+    /// Minibatch size.
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    /// Replay buffer capacity (transitions).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub replay: usize,
+    /// Deterministic evaluation episodes after each training episode.
+    #[arg(long, default_value_t = 1)]
+    pub eval_episodes: usize,
+    /// Discount γ.
+    #[arg(long, default_value_t = 0.99)]
+    pub gamma: f64,
+    /// Soft target update rate τ, applied after every training iteration.
+    #[arg(long, default_value_t = 0.001)]
+    pub tau: f64,
+    /// Adam learning rate of the actor π.
+    #[arg(long, default_value_t = 1e-4)]
+    pub actor_lr: f64,
+    /// Adam learning rate of the critic (Q or V).
+    #[arg(long, default_value_t = 1e-3)]
+    pub critic_lr: f64,
+    /// Adam learning rate of the reward head r̂ (trained for the f_r+Q objective only).
+    #[arg(long, default_value_t = 1e-3)]
+    pub reward_lr: f64,
+    /// Adam learning rate of Ψ during training.
+    #[arg(long, default_value_t = 1e-3)]
+    pub psi_lr: f64,
+    /// Hidden layer sizes of the actor, comma-separated (paper: 400,300).
+    #[arg(long, value_delimiter = ',', default_value = "400,300", action = clap::ArgAction::Set)]
+    pub actor_hidden: Vec<usize>,
+    /// Hidden layer sizes of the critic and of the reward head, comma-separated (paper: 400,300).
+    #[arg(long, value_delimiter = ',', default_value = "400,300", action = clap::ArgAction::Set)]
+    pub critic_hidden: Vec<usize>,
+    /// Hidden layer sizes of Ψ, comma-separated (paper: 400,400); a pretrained Ψ must have them.
+    #[arg(long, value_delimiter = ',', default_value = "400,400", action = clap::ArgAction::Set)]
+    pub psi_hidden: Vec<usize>,
+    /// The observation entry holding a float vector used directly as the state (e.g. `state`);
+    /// without it and without --embedding, a box observation is used whole.
+    #[arg(long, conflicts_with = "embedding")]
+    pub obs_key: Option<String>,
+    /// A pretrained embedding (and Ψ) from `agent pretrain --out DIR`: states are its frozen
+    /// latents of the image observation, stacked as it was pretrained.
+    #[arg(long)]
+    pub embedding: Option<PathBuf>,
+    /// Start Ψ from the pretrained one in --embedding (otherwise from scratch).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub pretrained_psi: bool,
+    /// Recorded demonstrations (`envserver serve --record DIR`) to seed the replay buffer with:
+    /// with --embedding their images are embedded; otherwise their vector observation (the
+    /// --obs-key entry, or the whole observation) is the state.
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+    /// How many successful demonstrations go into the replay buffer (paper: 5).
+    #[arg(long, default_value_t = 5)]
+    pub demo_successes: usize,
+    /// Steps of Ψ's multi-step latent error diagnostic (the CSV's psi_error and psi_error_still).
+    #[arg(long, default_value_t = 5)]
+    pub psi_error_steps: usize,
+    /// Seed of networks, replay, noise and resets (each drawn from its own named stream).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The run's directory: metrics.csv, run.json, checkpoint/.
+    #[arg(long, default_value = "runs/train")]
+    pub out: PathBuf,
+    /// Write a checkpoint every N episodes (and always after the last).
+    #[arg(long, default_value_t = 10)]
+    pub checkpoint_every: u64,
+}
+
+/// Settings that may differ between a run and its resumption.
+pub const FREE: [&str; 3] = ["episodes", "out", "checkpoint_every"];
+
+/// A [`RunConfig`] alone as a command, to parse tables with the flag parser.
+#[derive(clap::Parser)]
+#[command(name = "agent train", no_binary_name = true, args_override_self = true)]
+struct RunFlags {
+    #[command(flatten)]
+    run: RunConfig,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        let m = RunFlags::command().get_matches_from(Vec::<String>::new());
+        RunConfig::from_arg_matches(&m).expect("the defaults parse")
+    }
+}
+
+/// Why a table of settings is not a [`RunConfig`].
+#[derive(Debug, thiserror::Error)]
+pub enum RunConfigError {
+    /// A key that names no setting.
+    #[error("`{0}` is not a setting of `agent train`; `agent train --help` lists them")]
+    Unknown(String),
+    /// A nested table where a value belongs.
+    #[error("`{0}` is a table; settings are plain values or lists")]
+    Table(String),
+    /// A value the setting does not take.
+    #[error("{0}")]
+    Value(String),
+}
+
+/// The command-line words of a TOML table for the flags of `cmd`: `key = value` becomes
+/// `--key value` (`_` read as `-`), a switch `key = true` becomes `--key`, a list is one
+/// comma-separated value for a flag with a `,` delimiter and one flag per item otherwise.
+/// `skip` names keys that are not flags here (`config`). Fails on the first unknown key.
+pub fn toml_flags(cmd: &clap::Command, table: &toml::Table, skip: &[&str]) -> Result<Vec<String>, RunConfigError> {
+    let mut out = Vec::new();
+    for (key, value) in table {
+        let long = key.replace('_', "-");
+        let arg = cmd.get_arguments().find(|a| a.get_long() == Some(long.as_str()) && !skip.contains(&long.as_str()));
+        let Some(arg) = arg else { return Err(RunConfigError::Unknown(key.clone())) };
+        let text = |v: &toml::Value| match v {
+            toml::Value::String(s) => Ok(s.clone()),
+            toml::Value::Table(_) => Err(RunConfigError::Table(key.clone())),
+            other => Ok(other.to_string()),
+        };
+        let values: Vec<String> = match value {
+            toml::Value::Array(items) if arg.get_value_delimiter() == Some(',') => {
+                vec![items.iter().map(text).collect::<Result<Vec<_>, _>>()?.join(",")]
+            }
+            toml::Value::Array(items) => items.iter().map(text).collect::<Result<_, _>>()?,
+            v => vec![text(v)?],
+        };
+        for v in values {
+            match arg.get_action().takes_values() {
+                true => out.extend([format!("--{long}"), v]),
+                // A switch: `resume = true` sets it, `false` leaves it off.
+                false if v == "true" => out.push(format!("--{long}")),
+                false => {}
+            }
+        }
+    }
+    Ok(out)
+}
+
+impl RunConfig {
+    /// Parses a table of settings (TOML keys as in `agent train --config`) over the defaults.
+    pub fn from_table(table: &toml::Table) -> Result<Self, RunConfigError> {
+        let argv = toml_flags(&RunFlags::command(), table, &[])?;
+        let m = RunFlags::command().try_get_matches_from(argv).map_err(|e| {
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or_default();
+            RunConfigError::Value(first.trim_start_matches("error: ").to_owned())
+        })?;
+        RunConfig::from_arg_matches(&m).map_err(|e| RunConfigError::Value(e.to_string()))
+    }
+
+    /// The settings as stored, without those that may change on resume ([`FREE`]): two runs are
+    /// the same run when these are equal.
+    pub fn comparable(&self) -> serde_json::Value {
+        let mut v = serde_json::to_value(self).expect("settings serialise");
+        let map = v.as_object_mut().expect("an object");
+        FREE.iter().for_each(|k| {
+            map.remove(*k);
+        });
+        v
+    }
+}
+
+/// The seed of the named random stream `stream` of a run seeded `run_seed`: SplitMix64 of the
+/// seed's own SplitMix64 mixed with the name's 64-bit FNV-1a hash. Streams of one run are
+/// unrelated, and adding a stream leaves the others as they were (which `seed + k` could not).
+pub fn seed_for(run_seed: u64, stream: &str) -> u64 {
+    splitmix64(splitmix64(run_seed) ^ fnv1a(stream.as_bytes()))
+}
+
+/// 64-bit FNV-1a (Fowler, Noll, Vo).
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+/// The first output of SplitMix64 (Steele, Lea, Flood 2014) started at `x`.
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_hash_and_the_mixer_match_their_published_vectors() {
+        // FNV-1a 64 test vectors (Noll's page): "" and "a".
+        assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a(b"a"), 0xaf63_dc4c_8601_ec8c);
+        // SplitMix64 from state 0: the first output of the reference implementation.
+        assert_eq!(splitmix64(0), 0xe220_a839_7b1d_cdaf);
+        let names = ["ddpg", "psi", "replay", "explore"];
+        let seeds: Vec<u64> = names.iter().map(|n| seed_for(0, n)).collect();
+        let distinct: std::collections::BTreeSet<u64> = seeds.iter().copied().collect();
+        assert_eq!(distinct.len(), names.len(), "{seeds:?}");
+        assert_ne!(seed_for(1, "psi"), seed_for(0, "psi"));
+        assert_eq!(seed_for(7, "replay"), splitmix64(splitmix64(7) ^ fnv1a(b"replay")));
+    }
+
+    #[test]
+    fn defaults_are_the_design_tables() {
+        let c = RunConfig::default();
+        assert_eq!((c.gamma, c.tau, c.actor_lr, c.critic_lr, c.psi_lr), (0.99, 0.001, 1e-4, 1e-3, 1e-3));
+        assert_eq!((c.batch, c.replay, c.iterations, c.eval_episodes), (64, 1_000_000, 1000, 1));
+        assert_eq!((c.actor_hidden, c.critic_hidden, c.psi_hidden), (vec![400, 300], vec![400, 300], vec![400, 400]));
+        assert_eq!((c.sigma, c.theta, c.ou_dt, c.updates_per_step, c.warmup_steps), (0.5, 0.15, 1.0, None, 0));
+    }
+
+    #[test]
+    fn a_table_parses_as_the_flags_do_and_bad_keys_or_values_are_named() {
+        let t: toml::Table = toml::from_str(
+            "explore = \"trajopt\"\nanchor-v = true\ndemo_successes = 3\nactor-hidden = [64, 32]\nou-dt = 0.01\nupdates-per-step = 2\nsigma = 1\n",
+        )
+        .unwrap();
+        let c = RunConfig::from_table(&t).unwrap();
+        assert_eq!((c.explore, c.anchor_v, c.demo_successes), (ExploreKind::Trajopt, true, 3));
+        assert_eq!((c.actor_hidden, c.ou_dt, c.updates_per_step, c.sigma), (vec![64, 32], 0.01, Some(2), 1.0));
+        assert_eq!(c.critic_hidden, [400, 300], "what the table leaves out keeps its default");
+        let bad = |text: &str| RunConfig::from_table(&toml::from_str(text).unwrap()).unwrap_err().to_string();
+        assert!(bad("horizn = 3").contains("`horizn` is not a setting"));
+        let e = bad("horizon = \"three\"");
+        assert!(e.contains("'three'") && e.contains("--horizon"), "{e}");
+        let e = bad("filter = 1");
+        assert!(e.contains("--filter"), "{e}");
+    }
+
+    #[test]
+    fn a_stored_run_without_newer_settings_compares_equal_to_their_defaults() {
+        let c = RunConfig { horizon: 5, ..RunConfig::default() };
+        let mut stored = serde_json::to_value(&c).unwrap();
+        for newer in ["sigma", "ou_dt", "gamma", "updates_per_step", "psi_hidden", "warmup_steps"] {
+            stored.as_object_mut().unwrap().remove(newer);
+        }
+        let back: RunConfig = serde_json::from_value(stored).unwrap();
+        assert_eq!((back.sigma, back.horizon, back.ou_dt), (0.5, 5, 1.0));
+        assert_eq!(back.comparable(), c.comparable());
+        let other = RunConfig { sigma: 0.2, ..c.clone() };
+        assert_ne!(other.comparable(), c.comparable(), "a changed setting is a different run");
+        let longer = RunConfig { episodes: 900, ..c.clone() };
+        assert_eq!(longer.comparable(), c.comparable(), "--episodes may grow on resume");
+    }
+}
