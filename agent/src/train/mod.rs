@@ -91,6 +91,7 @@ pub struct EpisodeMetrics {
     pub psi_loss: f64,
     /// Ψ's multi-step latent error on this episode before training on it: the mean
     /// ‖Ψ^k(z_t, a_t…) − z_{t+k}‖ of the newest latent, k = `psi_error_steps` (or the episode's length).
+    /// With `updates_per_step` Ψ has already trained on the episode's earlier steps.
     pub psi_error: f64,
     /// Seconds in env round trips (exploration).
     pub time_env: f64,
