@@ -6,7 +6,7 @@ pub mod objective;
 pub mod scp;
 pub mod trajopt;
 
-pub use noise::{Gaussian, Noise, OrnsteinUhlenbeck};
+pub use noise::{Gaussian, Noise, OrnsteinUhlenbeck, OU_DT};
 pub use objective::{Objective, Problem, Weights};
 pub use trajopt::{
     build, ExploreConfig, ExploreKind, Explorer, Nets, NoiseExplorer, Proposal, StepContext, TrajOpt, TrajOptConfig,

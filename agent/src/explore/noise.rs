@@ -3,10 +3,32 @@
 //!
 //! Ornstein-Uhlenbeck (Uhlenbeck & Ornstein 1930, as used by DDPG):
 //! `x ← x + θ (μ − x) dt + σ √dt ε`, ε ~ N(0, I); the paper found σ 0.5, θ 0.15 best on cheetah.
+//!
+//! The paper gives no dt; [`OU_DT`] is 0.01, the value of OpenAI baselines, SB3, keras-rl and
+//! garage, not rllab's 1. Restarted at 0 each episode, the process's std after n steps is
+//! `σ √(dt Σ_{k<n} (1 − θ dt)^{2k})`: after a 20-step Baxter episode 0.22 at dt 0.01 and 0.95 at
+//! dt 1, where most actions are clipped to the bounds. Measured on the Baxter twin from pixels
+//! (`results/baxter/ou-dt/`, configs/ou-dt.toml: the Table I protocol, 2 seeds × 150 episodes,
+//! a step leaving the workspace executed and the episode ended with −1), exits per run:
+//!
+//! | | dt 1 | dt 0.01 |
+//! |---|---:|---:|
+//! | noise around the untrained actor (no training; its own episodes never leave) | 149, 148 | 64, 63 |
+//! | trained (anchored V critic, 50 iterations per episode) | 150, 150 | 148, 149 |
+//! | successes per run, trained | 0, 0 | 1, 1 |
+//!
+//! The noise alone leaves the box in nearly every episode at dt 1 and in 42 % at dt 0.01, so
+//! 0.01 is the default. Once trained, neither value keeps the hand inside: the actor itself
+//! leaves within a few steps (its deterministic episodes end with −1, half its components at a
+//! bound: `results/baxter/ou-dt/diagnose-seed0.txt`), and dt cannot change that. Runs stored
+//! before the flag keep dt 1 ([`crate::train::RunConfig`]).
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+
+/// The default OU time step (module docs: why 0.01 and not rllab's 1).
+pub const OU_DT: f64 = 0.01;
 
 /// A noise process added to the actor's action.
 pub trait Noise {
@@ -45,9 +67,9 @@ impl OrnsteinUhlenbeck {
         Self { theta, sigma, dt, mu: 0.0, x: vec![0.0; dim], rng: ChaCha8Rng::seed_from_u64(seed) }
     }
 
-    /// The paper's setting: σ 0.5, θ 0.15, dt 1.
+    /// The paper's σ 0.5 and θ 0.15 with our dt, [`OU_DT`] (the paper gives none).
     pub fn paper(dim: usize, seed: u64) -> Self {
-        Self::new(dim, 0.15, 0.5, 1.0, seed)
+        Self::new(dim, 0.15, 0.5, OU_DT, seed)
     }
 }
 
@@ -124,8 +146,9 @@ mod tests {
 
     #[test]
     fn ou_matches_its_recursion_and_its_stationary_variance() {
-        // Stationary variance of the discretised process: σ² dt / (1 − (1 − θ dt)²).
-        let mut ou = OrnsteinUhlenbeck::paper(1, 3);
+        // Stationary variance of the discretised process: σ² dt / (1 − (1 − θ dt)²); at dt 1 the
+        // process relaxes in a few steps, so 200 000 samples pin it to a few per cent.
+        let mut ou = OrnsteinUhlenbeck::new(1, 0.15, 0.5, 1.0, 3);
         let xs: Vec<f64> = (0..200_000).map(|_| ou.sample()[0] as f64).collect();
         let var = xs[1000..].iter().map(|x| x * x).sum::<f64>() / (xs.len() - 1000) as f64;
         let expected = 0.25 / (1.0 - 0.85f64.powi(2));
@@ -177,6 +200,24 @@ mod tests {
         let continuous = sigma / (2.0 * theta).sqrt();
         assert!((discrete - continuous).abs() / continuous < 1e-3);
         assert!((std(&last) - continuous).abs() / continuous < 0.04, "{} vs {continuous}", std(&last));
+    }
+
+    #[test]
+    fn the_papers_process_has_std_0_22_after_an_episode_of_20_steps_and_dt_one_0_95() {
+        // Var(x_n) = σ² dt Σ_{k<n} (1 − θ dt)^{2k}; by hand for n = 20, σ 0.5, θ 0.15:
+        // dt 0.01: 0.0025 · (1 − 0.9985^40) / (1 − 0.9985²) = 0.0486, std 0.2205;
+        // dt 1:    0.25 · (1 − 0.85^40) / (1 − 0.85²) = 0.8996, std 0.9485.
+        assert_eq!(OrnsteinUhlenbeck::paper(1, 0).dt, 0.01);
+        for (dt, want) in [(OU_DT, 0.2205), (1.0, 0.9485)] {
+            let x20: Vec<f64> = (0..3000u64)
+                .flat_map(|seed| {
+                    let mut ou = OrnsteinUhlenbeck { dt, ..OrnsteinUhlenbeck::paper(2, seed) };
+                    (0..19).for_each(|_| drop(ou.sample()));
+                    ou.sample().into_iter().map(f64::from)
+                })
+                .collect();
+            assert!((std(&x20) - want).abs() / want < 0.03, "dt {dt}: {} vs {want}", std(&x20));
+        }
     }
 
     #[test]

@@ -327,9 +327,9 @@ pub struct ExploreConfig {
 }
 
 impl ExploreConfig {
-    /// The paper's settings for `kind`.
+    /// The paper's settings for `kind`, with our OU dt ([`super::OU_DT`]; the paper gives none).
     pub fn paper(kind: ExploreKind, horizon: usize, constrained: bool) -> Self {
-        Self { kind, sigma: 0.5, theta: 0.15, dt: 1.0, trajopt: TrajOptConfig::paper(horizon, constrained) }
+        Self { kind, sigma: 0.5, theta: 0.15, dt: super::OU_DT, trajopt: TrajOptConfig::paper(horizon, constrained) }
     }
 }
 

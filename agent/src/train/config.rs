@@ -21,7 +21,8 @@ use crate::ddpg::CriticKind;
 use crate::explore::{ExploreKind, Objective};
 
 /// Every setting of a training run (see the module's docs). A key missing from a stored
-/// `run.json` (a setting added since the run began) reads as its default.
+/// `run.json` (a setting added since the run began) reads as its default, except `ou_dt`, which
+/// reads as 1.0, the value runs had before the flag and its 0.01 default.
 #[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct RunConfig {
@@ -36,9 +37,11 @@ pub struct RunConfig {
     #[arg(long, default_value_t = 0.15)]
     pub theta: f64,
     /// Time step dt of OU exploration: x ← x + θ(μ − x)dt + σ√dt ε. The paper gives none;
-    /// baselines/SB3 use 0.01 (std ≈ 0.22 after 20 steps), rllab 1 (std → σ/√(θ(2 − θ)) ≈ 0.95).
-    /// The process restarts at 0 every episode.
-    #[arg(long, default_value_t = 1.0)]
+    /// baselines/SB3 use 0.01 (std ≈ 0.22 after 20 steps), rllab 1 (std → σ/√(θ(2 − θ)) ≈ 0.95,
+    /// most actions saturated). 0.01 by default: on the Baxter twin dt 1 leaves the workspace in
+    /// nearly every episode (results/baxter/ou-dt/). The process restarts at 0 every episode.
+    #[arg(long, default_value_t = crate::explore::OU_DT)]
+    #[serde(default = "ou_dt_before_its_default_changed")]
     pub ou_dt: f64,
     /// Trajectory optimisation respects the env's joint and Cartesian boxes (SCP) or only the
     /// action box (the paper's L-BFGS).
@@ -147,6 +150,12 @@ pub struct RunConfig {
     /// Write a checkpoint every N episodes (and always after the last).
     #[arg(long, default_value_t = 10)]
     pub checkpoint_every: u64,
+}
+
+/// The dt of a stored run.json without `ou_dt`: such runs are older than the flag and ran with
+/// dt 1, whatever the default is now.
+fn ou_dt_before_its_default_changed() -> f64 {
+    1.0
 }
 
 /// Settings that may differ between a run and its resumption.
@@ -284,7 +293,7 @@ mod tests {
         assert_eq!((c.gamma, c.tau, c.actor_lr, c.critic_lr, c.psi_lr), (0.99, 0.001, 1e-4, 1e-3, 1e-3));
         assert_eq!((c.batch, c.replay, c.iterations, c.eval_episodes), (64, 1_000_000, 1000, 1));
         assert_eq!((c.actor_hidden, c.critic_hidden, c.psi_hidden), (vec![400, 300], vec![400, 300], vec![400, 400]));
-        assert_eq!((c.sigma, c.theta, c.ou_dt, c.updates_per_step, c.warmup_steps), (0.5, 0.15, 1.0, None, 0));
+        assert_eq!((c.sigma, c.theta, c.ou_dt, c.updates_per_step, c.warmup_steps), (0.5, 0.15, 0.01, None, 0));
     }
 
     #[test]
@@ -309,15 +318,38 @@ mod tests {
     fn a_stored_run_without_newer_settings_compares_equal_to_their_defaults() {
         let c = RunConfig { horizon: 5, ..RunConfig::default() };
         let mut stored = serde_json::to_value(&c).unwrap();
-        for newer in ["sigma", "ou_dt", "gamma", "updates_per_step", "psi_hidden", "warmup_steps"] {
+        for newer in ["sigma", "gamma", "updates_per_step", "psi_hidden", "warmup_steps"] {
             stored.as_object_mut().unwrap().remove(newer);
         }
         let back: RunConfig = serde_json::from_value(stored).unwrap();
-        assert_eq!((back.sigma, back.horizon, back.ou_dt), (0.5, 5, 1.0));
+        assert_eq!((back.sigma, back.horizon, back.ou_dt), (0.5, 5, 0.01));
         assert_eq!(back.comparable(), c.comparable());
         let other = RunConfig { sigma: 0.2, ..c.clone() };
         assert_ne!(other.comparable(), c.comparable(), "a changed setting is a different run");
         let longer = RunConfig { episodes: 900, ..c.clone() };
         assert_eq!(longer.comparable(), c.comparable(), "--episodes may grow on resume");
+    }
+
+    #[test]
+    fn a_stored_run_without_ou_dt_ran_with_dt_one_not_the_new_default() {
+        // Every run.json before the flag lacks `ou_dt`, and those runs used dt 1: they must resume
+        // as the same run, and differ from a run of today's defaults.
+        let old = RunConfig { ou_dt: 1.0, ..RunConfig::default() };
+        let mut stored = serde_json::to_value(&old).unwrap();
+        stored.as_object_mut().unwrap().remove("ou_dt");
+        let back: RunConfig = serde_json::from_value(stored).unwrap();
+        assert_eq!(back.ou_dt, 1.0);
+        assert_eq!(back.comparable(), old.comparable());
+        assert_ne!(back.comparable(), RunConfig::default().comparable());
+        let stored_new: RunConfig =
+            serde_json::from_value(serde_json::to_value(RunConfig::default()).unwrap()).unwrap();
+        assert_eq!(stored_new.ou_dt, 0.01, "a run.json with the key keeps its value");
+        let committed = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/baxter/table1/ou/seed0/run.json"),
+        )
+        .unwrap();
+        assert!(!committed.contains("ou_dt"), "the committed OU run predates the flag");
+        let c: RunConfig = serde_json::from_str(&committed).unwrap();
+        assert_eq!((c.explore, c.ou_dt), (ExploreKind::Ou, 1.0));
     }
 }
