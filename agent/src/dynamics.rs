@@ -27,12 +27,32 @@ pub struct DynamicsConfig {
     pub eps: f64,
     /// Adam learning rate (DESIGN.md: 1e-3).
     pub lr: f64,
+    /// Ψ̄ predicts the change of the newest latent, `Ψ̄(z, a) = z^t + mlp(z, a)`, so an untrained
+    /// Ψ predicts "no change" and the network only learns the motion (not in the paper).
+    #[serde(default)]
+    pub residual: bool,
+    /// Project Ψ̄'s prediction onto the unit sphere, where the embedding's latents live.
+    #[serde(default)]
+    pub sphere: bool,
+    /// L2 weight decay of Ψ's Adam (the gradient of `λ/2 ‖θ‖²`).
+    #[serde(default)]
+    pub weight_decay: f64,
 }
 
 impl DynamicsConfig {
     /// Paper sizes for a given latent, stack and action size.
     pub fn paper(latent: usize, stack: usize, action: usize) -> Self {
-        Self { latent, stack, action, hidden: vec![400, 400], eps: 1e-8, lr: 1e-3 }
+        Self {
+            latent,
+            stack,
+            action,
+            hidden: vec![400, 400],
+            eps: 1e-8,
+            lr: 1e-3,
+            residual: false,
+            sphere: false,
+            weight_decay: 0.0,
+        }
     }
 
     /// Size of a state: `stack × latent`.
@@ -56,7 +76,7 @@ impl Dynamics {
         let sizes: Vec<usize> =
             [cfg.state() + cfg.action].into_iter().chain(cfg.hidden.iter().copied()).chain([cfg.latent]).collect();
         let mlp = Mlp::new(&mut p, "psi", &sizes, None, &mut rng(seed))?;
-        let opt = Adam::new(p.vars(), AdamConfig::lr(cfg.lr));
+        let opt = Adam::new(p.vars(), AdamConfig { weight_decay: cfg.weight_decay, ..AdamConfig::lr(cfg.lr) });
         Ok(Self { params: p, mlp, cfg, opt })
     }
 
@@ -82,7 +102,21 @@ impl Dynamics {
 
     /// Ψ̄(z, a): the predicted newest latent, `[B, latent]`.
     pub fn predict_latent(&self, z: &Tensor, a: &Tensor) -> Result<Tensor> {
-        self.mlp.forward(&Tensor::cat(&[z, a], 1)?)
+        self.head(z, self.mlp.forward(&Tensor::cat(&[z, a], 1)?)?)
+    }
+
+    /// The MLP's output made a latent: plus the newest latent when `residual`, then onto the
+    /// sphere when `sphere`.
+    fn head(&self, z: &Tensor, out: Tensor) -> Result<Tensor> {
+        let cfg = &self.cfg;
+        let out = match cfg.residual {
+            true => (out + z.narrow(1, cfg.state() - cfg.latent, cfg.latent)?)?,
+            false => out,
+        };
+        match cfg.sphere {
+            true => out.broadcast_div(&safe_norm(&out, cfg.eps)?),
+            false => Ok(out),
+        }
     }
 
     /// Ψ(z, a): the predicted next state (Eq. 4: drop the oldest latent, append Ψ̄).
@@ -92,7 +126,7 @@ impl Dynamics {
 
     /// Ψ(z, a) with Ψ's weights held constant (gradients reach z and a only).
     pub fn next_state_frozen(&self, z: &Tensor, a: &Tensor) -> Result<Tensor> {
-        rotate(z, &self.mlp.forward_frozen(&Tensor::cat(&[z, a], 1)?)?, &self.cfg)
+        rotate(z, &self.head(z, self.mlp.forward_frozen(&Tensor::cat(&[z, a], 1)?)?)?, &self.cfg)
     }
 
     /// Eq. 5: `‖Ψ̄(z_t, a_t) − E(I_{t+1})‖`, batch mean; `target` is the reached newest latent.

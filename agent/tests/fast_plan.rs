@@ -22,6 +22,9 @@ const LATENT: usize = 20;
 const ACTIONS: usize = 6;
 const OBJECTIVES: [Objective; 3] = [Objective::Q, Objective::Rq, Objective::Final];
 const HORIZONS: [usize; 3] = [1, 3, 10];
+/// Values below this are compared as if they were this large: f32 terms of order 1 that cancel
+/// to a small sum (a residual Ψ carries the latent through) leave rounding of about 1e-7.
+const VALUE_FLOOR: f64 = 0.1;
 
 /// Multiplies the last layer of a network (weight and bias) by `factor`, so outputs are far from
 /// flat (DDPG starts them in ±3e-3) and the gradient check means something.
@@ -40,9 +43,12 @@ fn scale_last_layer(params: &Params, factor: f64) {
 }
 
 /// Random networks: actor and critic 400-300, Ψ 400-400, latent 20, 6 actions.
-fn paper_networks(kind: CriticKind, stack: usize, seed: u64) -> (Ddpg, Dynamics) {
+/// `head`: Ψ̄'s residual and sphere settings.
+fn paper_networks(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool)) -> (Ddpg, Dynamics) {
     let ddpg = Ddpg::new(DdpgConfig::paper(LATENT * stack, ACTIONS, kind), seed, &CPU).unwrap();
-    let psi = Dynamics::new(DynamicsConfig::paper(LATENT, stack, ACTIONS), seed + 10, &CPU).unwrap();
+    let (residual, sphere) = head;
+    let psi_cfg = DynamicsConfig { residual, sphere, ..DynamicsConfig::paper(LATENT, stack, ACTIONS) };
+    let psi = Dynamics::new(psi_cfg, seed + 10, &CPU).unwrap();
     for params in [&ddpg.actor.params, &ddpg.critic.params, &ddpg.reward.params] {
         scale_last_layer(params, 100.0);
     }
@@ -66,8 +72,8 @@ fn max_abs(v: &[f32]) -> f32 {
 }
 
 /// Fast against candle for every objective and horizon on one pair of networks.
-fn check_against_candle(kind: CriticKind, stack: usize, seed: u64) {
-    let (ddpg, psi) = paper_networks(kind, stack, seed);
+fn check_against_candle(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool)) {
+    let (ddpg, psi) = paper_networks(kind, stack, seed, head);
     let mut r = rng(seed + 100);
     let mut case = 0;
     let (mut worst_value, mut worst_grad, mut worst_plan) = (0.0f64, 0.0f32, 0.0f32);
@@ -75,7 +81,7 @@ fn check_against_candle(kind: CriticKind, stack: usize, seed: u64) {
         for h in HORIZONS {
             let problem = Problem { ddpg: &ddpg, psi: &psi, objective, weights: weights(case).values(h) };
             case += 1;
-            let label = format!("{kind:?} critic, stack {stack}, {objective:?}, H = {h}");
+            let label = format!("{kind:?} critic, stack {stack}, Ψ head {head:?}, {objective:?}, H = {h}");
             let mut fast = FastProblem::<f32>::new(&problem).unwrap();
             let z0 = uniform(LATENT * stack, 1.0, &mut r);
 
@@ -90,7 +96,10 @@ fn check_against_candle(kind: CriticKind, stack: usize, seed: u64) {
                 let (v_ref, g_ref) = problem.value_and_grad(&z0, &plan).unwrap();
                 let mut g = vec![f32::NAN; plan.len()];
                 let v = fast.value_and_grad(&z0, &plan, &mut g);
-                assert!((v - v_ref).abs() <= 1e-5 * v_ref.abs(), "{label}: value {v} vs candle {v_ref}");
+                assert!(
+                    (v - v_ref).abs() <= 1e-5 * v_ref.abs().max(VALUE_FLOOR),
+                    "{label}: value {v} vs candle {v_ref}"
+                );
                 worst_value = worst_value.max((v - v_ref).abs() / v_ref.abs());
                 assert_eq!(v, fast.value_of(&z0, &plan), "{label}: value_of differs from value_and_grad");
                 let scale = max_abs(&g_ref);
@@ -99,7 +108,10 @@ fn check_against_candle(kind: CriticKind, stack: usize, seed: u64) {
                 assert!(err <= 1e-5 * scale, "{label}: gradient differs by {err} (max-abs {scale})");
                 worst_grad = worst_grad.max(err / scale);
                 let v_candle = problem.value_of(&z0, &plan).unwrap();
-                assert!((v - v_candle).abs() <= 1e-5 * v_candle.abs(), "{label}: value {v} vs value_of {v_candle}");
+                assert!(
+                    (v - v_candle).abs() <= 1e-5 * v_candle.abs().max(VALUE_FLOOR),
+                    "{label}: value {v} vs value_of {v_candle}"
+                );
             }
         }
     }
@@ -111,20 +123,29 @@ fn check_against_candle(kind: CriticKind, stack: usize, seed: u64) {
 
 #[test]
 fn q_critic_matches_candle() {
-    check_against_candle(CriticKind::Q, 1, 1);
-    check_against_candle(CriticKind::Q, 3, 2);
+    check_against_candle(CriticKind::Q, 1, 1, (false, false));
+    check_against_candle(CriticKind::Q, 3, 2, (false, false));
 }
 
 #[test]
 fn v_critic_matches_candle() {
-    check_against_candle(CriticKind::V, 1, 3);
-    check_against_candle(CriticKind::V, 3, 4);
+    check_against_candle(CriticKind::V, 1, 3, (false, false));
+    check_against_candle(CriticKind::V, 3, 4, (false, false));
+}
+
+/// Ψ̄ predicting a change of the newest latent, projected onto the sphere or not.
+#[test]
+fn residual_and_sphere_heads_match_candle() {
+    for (i, head) in [(true, false), (true, true), (false, true)].into_iter().enumerate() {
+        check_against_candle(CriticKind::Q, 1, 20 + i as u64, head);
+        check_against_candle(CriticKind::V, 3, 30 + i as u64, head);
+    }
 }
 
 /// Calls share buffers, not state: a call in between changes nothing.
 #[test]
 fn repeated_calls_are_independent() {
-    let (ddpg, psi) = paper_networks(CriticKind::V, 3, 5);
+    let (ddpg, psi) = paper_networks(CriticKind::V, 3, 5, (false, false));
     let problem = Problem { ddpg: &ddpg, psi: &psi, objective: Objective::Rq, weights: Weights::Uniform.values(4) };
     let mut fast = FastProblem::<f32>::new(&problem).unwrap();
     let mut r = rng(6);
@@ -143,16 +164,14 @@ fn repeated_calls_are_independent() {
 #[test]
 fn gradient_matches_finite_differences_in_f64() {
     let (latent, stack, actions) = (3, 2, 2);
-    for kind in [CriticKind::Q, CriticKind::V] {
+    let heads = [(false, false), (true, false), (true, true)];
+    for (kind, (residual, sphere)) in [CriticKind::Q, CriticKind::V].into_iter().flat_map(|k| heads.map(|h| (k, h))) {
         let cfg =
             DdpgConfig { hidden: vec![12, 9], final_bound: 0.5, ..DdpgConfig::paper(latent * stack, actions, kind) };
         let ddpg = Ddpg::new(cfg, 7, &CPU).unwrap();
-        let psi = Dynamics::new(
-            DynamicsConfig { hidden: vec![12, 10], ..DynamicsConfig::paper(latent, stack, actions) },
-            8,
-            &CPU,
-        )
-        .unwrap();
+        let psi_cfg =
+            DynamicsConfig { hidden: vec![12, 10], residual, sphere, ..DynamicsConfig::paper(latent, stack, actions) };
+        let psi = Dynamics::new(psi_cfg, 8, &CPU).unwrap();
         let mut r = rng(9);
         for (case, objective) in OBJECTIVES.into_iter().enumerate() {
             for h in [1, 2, 5] {
@@ -202,7 +221,7 @@ fn time_per_call(budget: Duration, mut f: impl FnMut()) -> Duration {
 
 /// One line: candle vs fast per value_and_grad call, and the cost of building the fast problem.
 fn timing_line(kind: CriticKind, objective: Objective, h: usize, budget: Duration) -> String {
-    let (ddpg, psi) = paper_networks(kind, 1, 11);
+    let (ddpg, psi) = paper_networks(kind, 1, 11, (false, false));
     let problem = Problem { ddpg: &ddpg, psi: &psi, objective, weights: Weights::Uniform.values(h) };
     let mut r = rng(12);
     let z0 = uniform(LATENT, 1.0, &mut r);

@@ -37,6 +37,8 @@ use candle_core::{Result, Storage, Tensor};
 use candle_nn::Linear;
 use pulp::{Arch, Simd, WithSimd};
 
+mod head;
+
 use super::objective::{Objective, Problem};
 use crate::ddpg::CriticKind;
 use crate::nn::Mlp;
@@ -557,6 +559,8 @@ pub struct FastProblem<T: Real = f32> {
     /// Loaded for f_r+Q only.
     reward: Net<T>,
     psi: Net<T>,
+    /// Ψ̄'s residual and sphere projection.
+    head: head::Head<T>,
     /// Ψ steps unrolled: H, or H + 1 with a V critic (`Q(z_H, a_H) = V(Ψ(z_H, a_H))`).
     steps: usize,
     critic_terms: Vec<Term<T>>,
@@ -585,6 +589,7 @@ impl<T: Real> FastProblem<T> {
             critic: Net::default(),
             reward: Net::default(),
             psi: Net::default(),
+            head: head::Head::default(),
             steps: 0,
             critic_terms: Vec::new(),
             reward_terms: Vec::new(),
@@ -651,6 +656,7 @@ impl<T: Real> FastProblem<T> {
         };
         self.actor.fit(&mut self.actor_tape, 1);
         self.psi.fit(&mut self.psi_tape, self.steps.max(1));
+        self.head.load(cfg, self.steps.max(1));
         self.critic.fit(&mut self.critic_tape, self.critic_terms.len());
         self.states.resize((self.steps + 1) * s, T::ZERO);
         self.g_states.resize((self.steps + 1) * s, T::ZERO);
@@ -730,8 +736,9 @@ impl<T: Real> FastProblem<T> {
         input[..s].copy_from_slice(&self.states[j * s..(j + 1) * s]);
         input[s..].copy_from_slice(&plan[j * m..(j + 1) * m]);
         self.psi.forward(simd, &mut self.psi_tape, &(j..j + 1));
+        let newest = self.head.forward(j, &self.states[j * s..(j + 1) * s], self.psi.output(&self.psi_tape, j));
         let (done, next) = self.states.split_at_mut((j + 1) * s);
-        rotate(&done[j * s..], self.psi.output(&self.psi_tape, j), &mut next[..s]);
+        rotate(&done[j * s..], newest, &mut next[..s]);
     }
 
     /// Algorithm 1's initialisation: `a_k = tanh(π(z_k))`, `z_{k+1} = Ψ(z_k, a_k)`.
@@ -822,7 +829,12 @@ impl<T: Real> FastProblem<T> {
             let (g_z, g_next) = (&mut g_done[j * s..], &g_later[..s]);
             // The latents the rotation keeps pass straight back; the newest came from Ψ̄.
             axpy(&mut g_z[latent..], T::ONE, &g_next[..s - latent]);
-            self.psi.g_output(&mut self.psi_tape, j).copy_from_slice(&g_next[s - latent..]);
+            self.head.backward(
+                j,
+                &g_next[s - latent..],
+                self.psi.g_output(&mut self.psi_tape, j),
+                &mut g_z[s - latent..],
+            );
             self.psi.backward(simd, &mut self.psi_tape, &(j..j + 1));
             let g_in = &self.psi_tape.g_input[j * (s + m)..(j + 1) * (s + m)];
             axpy(g_z, T::ONE, &g_in[..s]);
