@@ -198,3 +198,34 @@ impl Ensemble {
         self.members.iter().map(|_| (0..b).map(|_| r.random_range(0..b as u32)).collect()).collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn psi(residual: bool, sphere: bool) -> Dynamics {
+        let cfg = DynamicsConfig { hidden: vec![8], residual, sphere, ..DynamicsConfig::paper(3, 2, 1) };
+        Dynamics::new(cfg, 4, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn the_residual_head_adds_the_newest_latent_and_the_sphere_head_normalises() {
+        let z = Tensor::new(&[[0.1f32, 0.2, 0.3, 0.0, 0.6, 0.8]], &Device::Cpu).unwrap();
+        let a = Tensor::new(&[[0.5f32]], &Device::Cpu).unwrap();
+        let plain = psi(false, false);
+        let o: Vec<f32> = plain.predict_latent(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let res = psi(true, false);
+        let y: Vec<f32> = res.predict_latent(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        // Same seed, same MLP: the residual head is o + z^t (the last latent, [0, 0.6, 0.8]).
+        let want = [o[0], o[1] + 0.6, o[2] + 0.8];
+        y.iter().zip(want).for_each(|(y, w)| assert!((y - w).abs() < 1e-6, "{y:?} vs {want:?}"));
+        let both = psi(true, true);
+        let u: Vec<f32> = both.predict_latent(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let n = want.iter().map(|v| (v * v) as f64).sum::<f64>().sqrt();
+        u.iter().zip(want).for_each(|(u, w)| assert!((*u as f64 - w as f64 / n).abs() < 1e-6));
+        // Eq. 4 still rotates: the next state keeps z^t and appends the prediction.
+        let next: Vec<f32> = both.next_state(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(&next[..3], &[0.0, 0.6, 0.8]);
+        assert_eq!(&next[3..], &u[..]);
+    }
+}

@@ -12,16 +12,17 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{Device, Tensor};
-use rand::Rng;
+use candle_core::Device;
 
 use crate::checkpoint::{self, CheckpointError, Meta};
 use crate::dynamics::{Dynamics, DynamicsConfig};
 use crate::embedding::{self, DemoError, Demonstrations, EmbeddingConfig, Tcn};
 use crate::env::record::{RecordError, Recording};
 use crate::env::DType;
-use crate::nn::rng;
 use crate::replay::Replay;
+
+mod fit;
+pub use fit::{multistep_error, still_error, train_dynamics};
 
 /// Format version of a pretraining checkpoint's `meta.json` `config`.
 pub const FORMAT: u32 = 1;
@@ -121,6 +122,15 @@ pub struct PretrainConfig {
     pub psi_batch: usize,
     /// Steps K of the multi-step latent error reported after training.
     pub horizon: usize,
+    /// Ψ̄ predicts the change of the newest latent ([`DynamicsConfig::residual`]).
+    #[serde(default)]
+    pub psi_residual: bool,
+    /// Ψ̄'s prediction is projected onto the unit sphere ([`DynamicsConfig::sphere`]).
+    #[serde(default)]
+    pub psi_sphere: bool,
+    /// L2 weight decay of Ψ's Adam.
+    #[serde(default)]
+    pub psi_weight_decay: f64,
     /// Seeds every initialisation and every sampler.
     pub seed: u64,
 }
@@ -138,6 +148,9 @@ impl PretrainConfig {
             psi_updates: 5000,
             psi_batch: 64,
             horizon: 5,
+            psi_residual: false,
+            psi_sphere: false,
+            psi_weight_decay: 0.0,
             seed: 0,
         }
     }
@@ -166,6 +179,12 @@ pub struct Losses {
     pub psi_multistep: Vec<f64>,
     /// [`still_error`] on the demonstrations: what predicting "no change" would score.
     pub still_multistep: Vec<f64>,
+    /// [`multistep_error`] on held-out recordings Ψ was not trained on (empty without them).
+    #[serde(default)]
+    pub holdout_multistep: Vec<f64>,
+    /// [`still_error`] on the same held-out recordings.
+    #[serde(default)]
+    pub holdout_still: Vec<f64>,
 }
 
 /// The pretrained embedding and dynamics, with what they were trained for.
@@ -203,6 +222,17 @@ struct Saved {
 const KIND: &str = "pretrain";
 
 impl Pretrained {
+    /// Ψ's multi-step error on recordings it was not trained on (the same env's), and predicting
+    /// "no change" there, into [`Losses::holdout_multistep`] and [`Losses::holdout_still`].
+    pub fn score_holdout(&mut self, recs: &[Recording]) -> Result<(), PretrainError> {
+        let key = self.cfg.image_key.as_deref();
+        let eps = demo_episodes(&self.tcn, recs, key, self.cfg.stack, &self.action_low, &self.action_high)?;
+        let held: Vec<_> = eps.iter().map(DemoEpisode::trajectory).collect();
+        self.losses.holdout_multistep = multistep_error(&self.psi, &held, self.cfg.horizon)?;
+        self.losses.holdout_still = still_error(&held, self.psi.config().latent, self.cfg.horizon);
+        Ok(())
+    }
+
     /// Writes E, D and Ψ (tensor prefixes `tcn.` and `psi.`) and every configuration into `dir`.
     pub fn save(&self, dir: &Path) -> Result<(), PretrainError> {
         let saved = Saved {
@@ -489,139 +519,6 @@ fn tail_mean(values: &[f32]) -> Option<f32> {
     (!tail.is_empty()).then(|| tail.iter().sum::<f32>() / tail.len() as f32)
 }
 
-/// Trains Ψ for `updates` Adam steps on Eq. 5 over uniformly drawn transitions
-/// `(z_t, a_t, newest latent of z_{t+1})` of `episodes`; returns the mean loss of the last 100
-/// steps.
-pub fn train_dynamics(
-    psi: &mut Dynamics,
-    episodes: &[DemoEpisode],
-    updates: usize,
-    batch: usize,
-    seed: u64,
-    mut progress: impl FnMut(usize, f32),
-) -> Result<Option<f32>, PretrainError> {
-    let cfg = psi.config().clone();
-    let (s, m, l) = (cfg.state(), cfg.action, cfg.latent);
-    let (mut z, mut a, mut target) = (Vec::new(), Vec::new(), Vec::new());
-    for e in episodes {
-        for (t, action) in e.actions.iter().enumerate() {
-            if e.states[t].len() != s || action.len() != m {
-                return Err(PretrainError::Config(format!(
-                    "Ψ reads states of {s} and actions of {m}, the demonstrations have {} and {}",
-                    e.states[t].len(),
-                    action.len()
-                )));
-            }
-            z.extend_from_slice(&e.states[t]);
-            a.extend_from_slice(action);
-            target.extend_from_slice(&e.states[t + 1][s - l..]);
-        }
-    }
-    let n = a.len() / m.max(1);
-    if n == 0 {
-        if updates == 0 {
-            return Ok(None);
-        }
-        return Err(PretrainError::Config("the demonstrations hold no transition to train Ψ on".into()));
-    }
-    if batch == 0 {
-        return Err(PretrainError::Config("the Ψ batch must hold at least one transition".into()));
-    }
-    let dev = psi.params().device().clone();
-    let (z, a, target) = (
-        Tensor::from_vec(z, (n, s), &dev)?,
-        Tensor::from_vec(a, (n, m), &dev)?,
-        Tensor::from_vec(target, (n, l), &dev)?,
-    );
-    let mut r = rng(seed);
-    let mut losses = Vec::with_capacity(updates);
-    for k in 0..updates {
-        let idx: Vec<u32> = (0..batch).map(|_| r.random_range(0..n as u32)).collect();
-        let idx = Tensor::new(idx, &dev)?;
-        let loss = psi.update(&z.index_select(&idx, 0)?, &a.index_select(&idx, 0)?, &target.index_select(&idx, 0)?)?;
-        progress(k, loss);
-        losses.push(loss);
-    }
-    Ok(tail_mean(&losses))
-}
-
-/// ‖x − y‖ of the last `l` entries of each.
-fn newest_distance(x: &[f32], y: &[f32], l: usize) -> f64 {
-    x[x.len() - l..].iter().zip(&y[y.len() - l..]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt()
-}
-
-/// Ψ's multi-step latent error: from every start t of every episode (states `[T+1]`, actions
-/// `[T]`, normalised), unroll Ψ with the recorded actions and report, per k = 1..`k`, the mean
-/// ‖ẑ_{t+k} − z_{t+k}‖ of the newest latent over all starts with t + k ≤ T. The vector stops
-/// early where no episode is long enough.
-pub fn multistep_error(psi: &Dynamics, episodes: &[Trajectory<'_>], k: usize) -> candle_core::Result<Vec<f64>> {
-    let cfg = psi.config();
-    let (s, m, l) = (cfg.state(), cfg.action, cfg.latent);
-    for (states, actions) in episodes {
-        if states.len() != actions.len() + 1 {
-            candle_core::bail!(
-                "an episode of {} actions needs {} states, has {}",
-                actions.len(),
-                actions.len() + 1,
-                states.len()
-            );
-        }
-        if states.iter().any(|z| z.len() != s) || actions.iter().any(|a| a.len() != m) {
-            candle_core::bail!("Ψ reads states of {s} and actions of {m}; the episodes hold others");
-        }
-    }
-    let dev = psi.params().device().clone();
-    // (episode, start) and the predicted state ẑ_{t+j} of each start, unrolled in lockstep.
-    let mut starts: Vec<(usize, usize)> =
-        episodes.iter().enumerate().flat_map(|(e, (_, a))| (0..a.len()).map(move |t| (e, t))).collect();
-    let mut current: Vec<f32> = starts.iter().flat_map(|&(e, t)| episodes[e].0[t].iter().copied()).collect();
-    let mut out = Vec::with_capacity(k);
-    for j in 1..=k {
-        let keep: Vec<bool> = starts.iter().map(|&(e, t)| t + j <= episodes[e].1.len()).collect();
-        current =
-            current.chunks_exact(s).zip(&keep).filter(|(_, &kept)| kept).flat_map(|(z, _)| z.iter().copied()).collect();
-        starts = starts.into_iter().zip(&keep).filter(|(_, &kept)| kept).map(|(x, _)| x).collect();
-        if starts.is_empty() {
-            break;
-        }
-        let mut next = Vec::with_capacity(current.len());
-        for (rows, zs) in starts.chunks(PREDICT_CHUNK).zip(current.chunks(PREDICT_CHUNK * s)) {
-            let a: Vec<f32> = rows.iter().flat_map(|&(e, t)| episodes[e].1[t + j - 1].iter().copied()).collect();
-            let z = Tensor::from_slice(zs, (rows.len(), s), &dev)?;
-            let a = Tensor::from_vec(a, (rows.len(), m), &dev)?;
-            next.extend(psi.next_state_frozen(&z, &a)?.flatten_all()?.to_vec1::<f32>()?);
-        }
-        current = next;
-        let total: f64 = starts
-            .iter()
-            .zip(current.chunks_exact(s))
-            .map(|(&(e, t), z)| newest_distance(z, &episodes[e].0[t + j], l))
-            .sum();
-        out.push(total / starts.len() as f64);
-    }
-    Ok(out)
-}
-
-/// The error of predicting "no change" (ẑ_{t+k} = z_t), measured as [`multistep_error`] is:
-/// the baseline a useful Ψ beats. `latent` is the size of one latent.
-pub fn still_error(episodes: &[Trajectory<'_>], latent: usize, k: usize) -> Vec<f64> {
-    let mut out = Vec::with_capacity(k);
-    for j in 1..=k {
-        let (mut total, mut n) = (0.0, 0usize);
-        for (states, _) in episodes {
-            for t in 0..states.len().saturating_sub(j) {
-                total += newest_distance(&states[t], &states[t + j], latent);
-                n += 1;
-            }
-        }
-        if n == 0 {
-            break;
-        }
-        out.push(total / n as f64);
-    }
-    out
-}
-
 /// Pretrains from demonstrations: E, D for `tcn_updates` steps on Eqs. 1–2, then, E frozen,
 /// every frame embedded and Ψ trained for `psi_updates` steps on Eq. 5; reports Ψ's multi-step
 /// error on the demonstrations. `action_low`, `action_high` are the env's action bounds.
@@ -636,9 +533,8 @@ pub fn pretrain(
     if cfg.stack == 0 {
         return Err(PretrainError::Config("a state stacks at least one latent".into()));
     }
-    let spec_sha256 = spec_of(recs)?;
-    let key = cfg.image_key.as_deref();
-    let demos = Demonstrations::from_recordings(recs, key)?;
+    spec_of(recs)?; // before the long part: one env's recordings only
+    let demos = Demonstrations::from_recordings(recs, cfg.image_key.as_deref())?;
     let mut cfg = cfg.clone();
     cfg.embedding.image = demos.size();
     let mut tcn = Tcn::new(cfg.embedding.clone(), cfg.seed, &Device::Cpu)?;
@@ -650,20 +546,48 @@ pub fn pretrain(
     })?;
     drop(demos);
 
+    let (ae, contr) = (tail_mean(&ae), tail_mean(&contr));
+    pretrain_psi(tcn, recs, &cfg, action_low, action_high, |k, l| progress(Stage::Psi, k, l)).map(|mut p| {
+        (p.losses.tcn_ae, p.losses.tcn_contr) = (ae, contr);
+        p
+    })
+}
+
+/// Ψ alone on the frozen embedding `tcn` (from [`pretrain`], or reused from an earlier one):
+/// `cfg.psi_updates` steps on Eq. 5 over the latents of `recs`, then Ψ's multi-step error on
+/// them. The embedding's losses are left `None`.
+pub fn pretrain_psi(
+    tcn: Tcn,
+    recs: &[Recording],
+    cfg: &PretrainConfig,
+    action_low: &[f64],
+    action_high: &[f64],
+    mut progress: impl FnMut(usize, f32),
+) -> Result<Pretrained, PretrainError> {
+    let spec_sha256 = spec_of(recs)?;
+    let key = cfg.image_key.as_deref();
+    let mut cfg = cfg.clone();
+    cfg.embedding = tcn.config().clone();
     let episodes = demo_episodes(&tcn, recs, key, cfg.stack, action_low, action_high)?;
     let m = action_low.len();
     let latent = tcn.config().latent;
-    let mut psi = Dynamics::new(DynamicsConfig::paper(latent, cfg.stack, m), cfg.seed + 2, &Device::Cpu)?;
-    let psi_loss = train_dynamics(&mut psi, &episodes, cfg.psi_updates, cfg.psi_batch, cfg.seed + 3, |k, l| {
-        progress(Stage::Psi, k, l)
-    })?;
+    let psi_cfg = DynamicsConfig {
+        residual: cfg.psi_residual,
+        sphere: cfg.psi_sphere,
+        weight_decay: cfg.psi_weight_decay,
+        ..DynamicsConfig::paper(latent, cfg.stack, m)
+    };
+    let mut psi = Dynamics::new(psi_cfg, cfg.seed + 2, &Device::Cpu)?;
+    let psi_loss = train_dynamics(&mut psi, &episodes, cfg.psi_updates, cfg.psi_batch, cfg.seed + 3, &mut progress)?;
     let trajectories: Vec<_> = episodes.iter().map(DemoEpisode::trajectory).collect();
     let losses = Losses {
-        tcn_ae: tail_mean(&ae),
-        tcn_contr: tail_mean(&contr),
+        tcn_ae: None,
+        tcn_contr: None,
         psi: psi_loss,
         psi_multistep: multistep_error(&psi, &trajectories, cfg.horizon)?,
         still_multistep: still_error(&trajectories, latent, cfg.horizon),
+        holdout_multistep: Vec::new(),
+        holdout_still: Vec::new(),
     };
     Ok(Pretrained {
         tcn,

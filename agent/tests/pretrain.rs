@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 
 use agent::checkpoint::{self, Meta};
 use agent::dynamics::{Dynamics, DynamicsConfig};
-use agent::embedding::EmbeddingConfig;
+use agent::embedding::{EmbeddingConfig, Tcn};
 use agent::env::record::Recording;
 use agent::pretrain::{self, DemoEpisode, PretrainConfig, PretrainError, Pretrained, Stage};
 use agent::replay::Replay;
@@ -354,4 +354,38 @@ fn mixed_envs_and_empty_directories_are_refused_with_what_to_do() {
     assert!(err.to_string().contains("py_envs.baxter.collect"), "{err}");
     std::fs::remove_dir_all(dir).unwrap();
     std::fs::remove_dir_all(empty).unwrap();
+}
+
+#[test]
+fn psi_alone_on_a_reused_embedding_keeps_it_and_scores_held_out_episodes() {
+    let f = fixture();
+    let tcn = Tcn::new(f.pre.tcn.config().clone(), 0, &Device::Cpu).unwrap();
+    tcn.params().copy_from(f.pre.tcn.params()).unwrap();
+    let cfg = PretrainConfig { psi_residual: true, psi_sphere: true, ..config() };
+    // Train on all but the last two episodes; they are held out.
+    let (train, held) = f.recs.split_at(f.recs.len() - 2);
+    let mut steps = 0;
+    let mut p = pretrain::pretrain_psi(tcn, train, &cfg, &LOW, &HIGH, |_, _| steps += 1).unwrap();
+    assert_eq!(steps, 800);
+    assert_eq!((p.losses.tcn_ae, p.losses.tcn_contr), (None, None), "no embedding update ran");
+    assert!((p.psi.config().residual, p.psi.config().sphere) == (true, true));
+    let probe = &f.episodes[0].states[0];
+    let frame = pretrain::demo_states(&p.tcn, &f.recs[0], Some("image"), 3).unwrap();
+    assert_eq!(&frame[0], probe, "the embedding is the one given, unchanged");
+    // The sphere head's predictions are unit latents.
+    let z = Tensor::from_slice(probe, (1, 60), &Device::Cpu).unwrap();
+    let a = Tensor::from_slice(&f.episodes[0].actions[0], (1, 2), &Device::Cpu).unwrap();
+    let y: Vec<f32> = p.psi.predict_latent(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    let norm = y.iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-5, "‖Ψ̄‖ = {norm}");
+    p.score_holdout(held).unwrap();
+    let held_eps: Vec<_> = f.episodes[f.episodes.len() - 2..].iter().map(DemoEpisode::trajectory).collect();
+    assert_eq!(p.losses.holdout_multistep, pretrain::multistep_error(&p.psi, &held_eps, 5).unwrap());
+    assert_eq!(p.losses.holdout_still, pretrain::still_error(&held_eps, 20, 5));
+    assert!(
+        p.losses.holdout_multistep[0] < p.losses.holdout_still[0],
+        "held out, 1 step: Ψ {:?} vs no change {:?}",
+        p.losses.holdout_multistep,
+        p.losses.holdout_still
+    );
 }

@@ -87,14 +87,17 @@ impl Trainer {
         let psi_cfg = DynamicsConfig {
             hidden: cfg.psi_hidden.clone(),
             lr: cfg.psi_lr,
+            residual: cfg.psi_residual,
+            sphere: cfg.psi_sphere,
+            weight_decay: cfg.psi_weight_decay,
             ..DynamicsConfig::paper(latent, encoder.stack(), m)
         };
         let psi = Dynamics::new(psi_cfg, seed_for(cfg.seed, "psi"), &Device::Cpu)?;
         if let (Some(pre), true) = (&pretrained_psi, cfg.pretrained_psi) {
-            let sizes = |c: &DynamicsConfig| (c.latent, c.stack, c.action, c.hidden.clone());
+            let sizes = |c: &DynamicsConfig| (c.latent, c.stack, c.action, c.hidden.clone(), c.residual, c.sphere);
             if sizes(pre.config()) != sizes(psi.config()) {
                 return Err(config_err(format!(
-                    "the pretrained Ψ in {} has (latent, stack, action, hidden) {:?}, this run needs {:?}; pass --pretrained-psi false or matching --psi-hidden",
+                    "the pretrained Ψ in {} has (latent, stack, action, hidden, residual, sphere) {:?}, this run needs {:?}; pass --pretrained-psi false or matching --psi-hidden, --psi-residual and --psi-sphere",
                     cfg.embedding.as_ref().expect("given").display(),
                     sizes(pre.config()),
                     sizes(psi.config())

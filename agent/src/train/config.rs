@@ -116,6 +116,17 @@ pub struct RunConfig {
     /// Hidden layer sizes of Ψ, comma-separated (paper: 400,400); a pretrained Ψ must have them.
     #[arg(long, value_delimiter = ',', default_value = "400,400", action = clap::ArgAction::Set)]
     pub psi_hidden: Vec<usize>,
+    /// Ψ̄ predicts the change of the newest latent, z^t + mlp(z, a), so an untrained Ψ predicts
+    /// "no change" (not in the paper; RESULTS.md measures it); a pretrained Ψ must match.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub psi_residual: bool,
+    /// Project Ψ̄'s prediction onto the unit sphere, where the embedding's latents live; a
+    /// pretrained Ψ must match.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub psi_sphere: bool,
+    /// L2 weight decay of Ψ's Adam during training.
+    #[arg(long, default_value_t = 0.0)]
+    pub psi_weight_decay: f64,
     /// The observation entry holding a float vector used directly as the state (e.g. `state`);
     /// without it and without --embedding, a box observation is used whole.
     #[arg(long, conflicts_with = "embedding")]

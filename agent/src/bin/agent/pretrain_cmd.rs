@@ -32,6 +32,25 @@ pub struct PretrainArgs {
     /// Transitions per Ψ step.
     #[arg(long, default_value_t = 64)]
     pub psi_batch: usize,
+    /// Ψ̄ predicts the change of the newest latent (z^t + mlp(z, a)), so an untrained Ψ predicts
+    /// "no change"; `agent train` must then be given the same --psi-residual.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub psi_residual: bool,
+    /// Project Ψ̄'s prediction onto the unit sphere, where the latents live; `agent train` must
+    /// then be given the same --psi-sphere.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub psi_sphere: bool,
+    /// L2 weight decay of Ψ's Adam.
+    #[arg(long, default_value_t = 0.0)]
+    pub psi_weight_decay: f64,
+    /// Reuse the frozen embedding of an earlier `agent pretrain --out DIR` and train only Ψ
+    /// (its stack and image key come from there; the embedding flags are ignored).
+    #[arg(long, value_name = "DIR")]
+    pub tcn_from: Option<PathBuf>,
+    /// Recordings of the same env Ψ does not train on: its multi-step error there, beside
+    /// predicting "no change", is printed and saved (how well Ψ predicts new episodes).
+    #[arg(long, value_name = "DIR")]
+    pub holdout: Option<PathBuf>,
     /// Contrastive margin α of Eq. 2 (on the unit sphere).
     #[arg(long, default_value_t = 0.5)]
     pub alpha: f64,
@@ -59,6 +78,19 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
         (a.tcn_updates, a.tcn_batch, a.psi_updates, a.psi_batch);
     cfg.embedding.alpha = a.alpha;
     cfg.seed = a.seed;
+    (cfg.psi_residual, cfg.psi_sphere, cfg.psi_weight_decay) = (a.psi_residual, a.psi_sphere, a.psi_weight_decay);
+    let reused = match &a.tcn_from {
+        Some(dir) => {
+            let earlier = agent::pretrain::Pretrained::load(dir).map_err(|e| e.to_string())?;
+            (cfg.stack, cfg.image_key, cfg.tcn_updates) = (earlier.cfg.stack, earlier.cfg.image_key.clone(), 0);
+            Some(earlier.tcn)
+        }
+        None => None,
+    };
+    let holdout = match &a.holdout {
+        Some(dir) => agent::pretrain::open_recordings(dir).map_err(|e| e.to_string())?,
+        None => Vec::new(),
+    };
     let steps: usize = recs.iter().map(|r| r.steps()).sum();
     println!("{} demonstrations, {steps} steps, from {}", recs.len(), a.demos.display());
     let bars = indicatif::MultiProgress::new();
@@ -70,14 +102,21 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
     tcn_bar.set_prefix("embedding");
     let psi_bar = bars.add(indicatif::ProgressBar::new(cfg.psi_updates as u64).with_style(style));
     psi_bar.set_prefix("Ψ");
-    let p = agent::pretrain::pretrain(&recs, &cfg, &low, &high, |stage, k, loss| {
+    let report = |stage, k: usize, loss: f32| {
         let bar = if stage == Stage::Tcn { &tcn_bar } else { &psi_bar };
         bar.set_position(k as u64 + 1);
         if k % 10 == 0 {
             bar.set_message(format!("{loss:.4}"));
         }
-    })
+    };
+    let mut p = match reused {
+        Some(tcn) => agent::pretrain::pretrain_psi(tcn, &recs, &cfg, &low, &high, |k, l| report(Stage::Psi, k, l)),
+        None => agent::pretrain::pretrain(&recs, &cfg, &low, &high, report),
+    }
     .map_err(|e| e.to_string())?;
+    if !holdout.is_empty() {
+        p.score_holdout(&holdout).map_err(|e| e.to_string())?;
+    }
     tcn_bar.finish();
     psi_bar.finish();
     p.save(&a.out).map_err(|e| e.to_string())?;
@@ -91,6 +130,11 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
     );
     println!("Ψ k-step latent error, k = 1..{}: {}", l.psi_multistep.len(), fmt(&l.psi_multistep));
     println!("   predicting no change instead:   {}", fmt(&l.still_multistep));
+    if let Some(dir) = &a.holdout {
+        println!("on the held-out {}:", dir.display());
+        println!("Ψ k-step latent error, k = 1..{}: {}", l.holdout_multistep.len(), fmt(&l.holdout_multistep));
+        println!("   predicting no change instead:   {}", fmt(&l.holdout_still));
+    }
     println!("saved: {}", a.out.display());
     Ok(())
 }
