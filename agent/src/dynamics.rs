@@ -27,12 +27,32 @@ pub struct DynamicsConfig {
     pub eps: f64,
     /// Adam learning rate (DESIGN.md: 1e-3).
     pub lr: f64,
+    /// Ψ̄ predicts the change of the newest latent, `Ψ̄(z, a) = z^t + mlp(z, a)`, so an untrained
+    /// Ψ predicts "no change" and the network only learns the motion (not in the paper).
+    #[serde(default)]
+    pub residual: bool,
+    /// Project Ψ̄'s prediction onto the unit sphere, where the embedding's latents live.
+    #[serde(default)]
+    pub sphere: bool,
+    /// L2 weight decay of Ψ's Adam (the gradient of `λ/2 ‖θ‖²`).
+    #[serde(default)]
+    pub weight_decay: f64,
 }
 
 impl DynamicsConfig {
     /// Paper sizes for a given latent, stack and action size.
     pub fn paper(latent: usize, stack: usize, action: usize) -> Self {
-        Self { latent, stack, action, hidden: vec![400, 400], eps: 1e-8, lr: 1e-3 }
+        Self {
+            latent,
+            stack,
+            action,
+            hidden: vec![400, 400],
+            eps: 1e-8,
+            lr: 1e-3,
+            residual: false,
+            sphere: false,
+            weight_decay: 0.0,
+        }
     }
 
     /// Size of a state: `stack × latent`.
@@ -56,7 +76,7 @@ impl Dynamics {
         let sizes: Vec<usize> =
             [cfg.state() + cfg.action].into_iter().chain(cfg.hidden.iter().copied()).chain([cfg.latent]).collect();
         let mlp = Mlp::new(&mut p, "psi", &sizes, None, &mut rng(seed))?;
-        let opt = Adam::new(p.vars(), AdamConfig::lr(cfg.lr));
+        let opt = Adam::new(p.vars(), AdamConfig { weight_decay: cfg.weight_decay, ..AdamConfig::lr(cfg.lr) });
         Ok(Self { params: p, mlp, cfg, opt })
     }
 
@@ -82,7 +102,21 @@ impl Dynamics {
 
     /// Ψ̄(z, a): the predicted newest latent, `[B, latent]`.
     pub fn predict_latent(&self, z: &Tensor, a: &Tensor) -> Result<Tensor> {
-        self.mlp.forward(&Tensor::cat(&[z, a], 1)?)
+        self.head(z, self.mlp.forward(&Tensor::cat(&[z, a], 1)?)?)
+    }
+
+    /// The MLP's output made a latent: plus the newest latent when `residual`, then onto the
+    /// sphere when `sphere`.
+    fn head(&self, z: &Tensor, out: Tensor) -> Result<Tensor> {
+        let cfg = &self.cfg;
+        let out = match cfg.residual {
+            true => (out + z.narrow(1, cfg.state() - cfg.latent, cfg.latent)?)?,
+            false => out,
+        };
+        match cfg.sphere {
+            true => out.broadcast_div(&safe_norm(&out, cfg.eps)?),
+            false => Ok(out),
+        }
     }
 
     /// Ψ(z, a): the predicted next state (Eq. 4: drop the oldest latent, append Ψ̄).
@@ -92,7 +126,7 @@ impl Dynamics {
 
     /// Ψ(z, a) with Ψ's weights held constant (gradients reach z and a only).
     pub fn next_state_frozen(&self, z: &Tensor, a: &Tensor) -> Result<Tensor> {
-        rotate(z, &self.mlp.forward_frozen(&Tensor::cat(&[z, a], 1)?)?, &self.cfg)
+        rotate(z, &self.head(z, self.mlp.forward_frozen(&Tensor::cat(&[z, a], 1)?)?)?, &self.cfg)
     }
 
     /// Eq. 5: `‖Ψ̄(z_t, a_t) − E(I_{t+1})‖`, batch mean; `target` is the reached newest latent.
@@ -162,5 +196,36 @@ impl Ensemble {
     /// The bootstrap: per member, `b` row indices drawn with replacement from `0..b`.
     pub fn bootstrap_indices(&self, b: usize, r: &mut impl Rng) -> Vec<Vec<u32>> {
         self.members.iter().map(|_| (0..b).map(|_| r.random_range(0..b as u32)).collect()).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn psi(residual: bool, sphere: bool) -> Dynamics {
+        let cfg = DynamicsConfig { hidden: vec![8], residual, sphere, ..DynamicsConfig::paper(3, 2, 1) };
+        Dynamics::new(cfg, 4, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn the_residual_head_adds_the_newest_latent_and_the_sphere_head_normalises() {
+        let z = Tensor::new(&[[0.1f32, 0.2, 0.3, 0.0, 0.6, 0.8]], &Device::Cpu).unwrap();
+        let a = Tensor::new(&[[0.5f32]], &Device::Cpu).unwrap();
+        let plain = psi(false, false);
+        let o: Vec<f32> = plain.predict_latent(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let res = psi(true, false);
+        let y: Vec<f32> = res.predict_latent(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        // Same seed, same MLP: the residual head is o + z^t (the last latent, [0, 0.6, 0.8]).
+        let want = [o[0], o[1] + 0.6, o[2] + 0.8];
+        y.iter().zip(want).for_each(|(y, w)| assert!((y - w).abs() < 1e-6, "{y:?} vs {want:?}"));
+        let both = psi(true, true);
+        let u: Vec<f32> = both.predict_latent(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let n = want.iter().map(|v| (v * v) as f64).sum::<f64>().sqrt();
+        u.iter().zip(want).for_each(|(u, w)| assert!((*u as f64 - w as f64 / n).abs() < 1e-6));
+        // Eq. 4 still rotates: the next state keeps z^t and appends the prediction.
+        let next: Vec<f32> = both.next_state(&z, &a).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(&next[..3], &[0.0, 0.6, 0.8]);
+        assert_eq!(&next[3..], &u[..]);
     }
 }
