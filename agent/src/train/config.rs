@@ -38,8 +38,9 @@ pub struct RunConfig {
     pub theta: f64,
     /// Time step dt of OU exploration: x ← x + θ(μ − x)dt + σ√dt ε. The paper gives none;
     /// baselines/SB3 use 0.01 (std ≈ 0.22 after 20 steps), rllab 1 (std → σ/√(θ(2 − θ)) ≈ 0.95,
-    /// most actions saturated). 0.01 by default: on the Baxter twin dt 1 leaves the workspace in
-    /// nearly every episode (results/baxter/ou-dt/). The process restarts at 0 every episode.
+    /// most actions saturated). 0.01 by default: on the Baxter twin the noise alone leaves the
+    /// workspace in nearly every episode at dt 1 and in 42 % at 0.01 (results/baxter/ou-dt/).
+    /// The process restarts at 0 every episode.
     #[arg(long, default_value_t = crate::explore::OU_DT)]
     #[serde(default = "ou_dt_before_its_default_changed")]
     pub ou_dt: f64,
