@@ -73,6 +73,12 @@ pub struct DdpgConfig {
     /// V critic: also fit V(Ψ(z, a)) to the target (see the module's docs).
     #[serde(default)]
     pub anchor_v: bool,
+    /// Weight λ of a penalty on the actor's actions, λ · mean(π(z)²) in normalised units, added
+    /// to its loss (not in the paper; OpenAI's DDPG + HER uses 1.0 on sparse-reward robot tasks,
+    /// Andrychowicz et al. 2017): it keeps π off the tanh's saturated ends, where a critic
+    /// without data there says the most and its gradient reaches π the least.
+    #[serde(default)]
+    pub action_l2: f64,
 }
 
 impl DdpgConfig {
@@ -92,6 +98,7 @@ impl DdpgConfig {
             critic_weight_decay: 0.0,
             final_bound: 3e-3,
             anchor_v: false,
+            action_l2: 0.0,
         }
     }
 }
@@ -247,7 +254,12 @@ impl Ddpg {
 
     /// The actor's loss: −Q(z, π(z)) (Eq. 6) or −V(Ψ(z, π(z))) (Eq. 10), batch mean.
     pub fn actor_loss(&self, z: &Tensor, psi: Option<&Dynamics>) -> Result<Tensor> {
-        self.q(z, &self.act(z)?, psi)?.mean_all()?.neg()
+        let a = self.act(z)?;
+        let loss = self.q(z, &a, psi)?.mean_all()?.neg()?;
+        match self.cfg.action_l2 {
+            0.0 => Ok(loss),
+            l2 => loss + (a.sqr()?.mean_all()? * l2)?,
+        }
     }
 
     /// The reward head's loss: mean squared error of r̂(z′) against the reward received there.

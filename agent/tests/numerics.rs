@@ -106,6 +106,24 @@ fn ddpg_and_dynamics_losses_match_the_numpy_reference() {
     close(scalar(v.actor_loss(&b.z, Some(&psi)).unwrap()), 0.07291544493584715, 1e-5);
 }
 
+// The action penalty (numpy, as above): q_actor_loss + 0.5 * mean(pi(actor, z)**2), π(z) =
+// (0.57320504, 0.58182157) for the two rows.
+#[test]
+fn the_action_penalty_adds_lambda_times_the_mean_squared_action_and_its_gradient() {
+    let b = batch();
+    let (q, _) = small(CriticKind::Q);
+    let cfg = DdpgConfig { action_l2: 0.5, ..q.config().clone() };
+    let mut pen = Ddpg::new(cfg, 0, &CPU).unwrap();
+    for (phase, params) in [(0.0, &pen.actor.params), (2.0, &pen.critic.params)] {
+        fill(params, phase, 0.0);
+    }
+    close(scalar(pen.actor_loss(&b.z, None).unwrap()), 0.248137873119472, 1e-5);
+    check_actor_gradient(&pen, &|| pen.actor_loss(&b.z, None).unwrap());
+    let critic0 = snapshot(&[&pen.critic.params]);
+    pen.update_actor(&b.z, None).unwrap();
+    assert_eq!(snapshot(&[&pen.critic.params]), critic0, "the penalty moves the actor only");
+}
+
 #[test]
 fn the_anchored_v_critic_adds_v_of_psis_prediction_against_the_same_target() {
     let b = batch();

@@ -80,6 +80,7 @@ impl Trainer {
             critic_lr: cfg.critic_lr,
             reward_lr: cfg.reward_lr,
             anchor_v: cfg.anchor_v,
+            action_l2: cfg.action_l2,
             critic_weight_decay: cfg.critic_weight_decay,
             ..DdpgConfig::paper(state, m, cfg.critic)
         };

@@ -63,6 +63,10 @@ pub struct RunConfig {
     /// Baxter twin V grew far beyond any return; see RESULTS.md).
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub anchor_v: bool,
+    /// Weight λ of the actor's action penalty λ · mean(π(z)²), normalised units (not in the
+    /// paper; DDPG + HER uses 1.0 on sparse-reward robot tasks): keeps π off the bounds.
+    #[arg(long, default_value_t = 0.0)]
+    pub action_l2: f64,
     /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
     #[arg(long, value_enum, default_value = "q")]
     pub objective: Objective,
