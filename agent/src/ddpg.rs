@@ -17,6 +17,18 @@
 //!   [−1, 0.9], RESULTS.md). Anchoring makes V∘Ψ a Q trained on the taken actions, as DDPG's.
 //! - Reward head r̂(z′) ≈ r, trained on the same transitions (state-only reward, as above).
 //!
+//! Options not in the paper, each off by default, each the field's usual answer to a failure
+//! we measured on the Baxter twin (docs/LEARNER.md):
+//! - `state_norm`: the networks see `(z − μ) / σ`, μ and σ fixed per state entry
+//!   ([`Ddpg::set_state_norm`], from the demonstrations), as HER's normaliser (Andrychowicz et
+//!   al. 2017) without its clipping, so that the transform stays affine and the fast planner can
+//!   fold it into first layers; Ψ, the replay and the planner keep raw states.
+//! - `twin_critic`: TD3's clipped double Q (Fujimoto et al. 2018): two critics, each trained on
+//!   `r + γ (1 − terminated) min(Q′₁, Q′₂)`; the actor and the planner read the first.
+//! - `target_clip`: the target is clipped to the range of possible returns.
+//! - `bc_weight`: behaviour cloning on demonstration transitions with the Q-filter of Nair et
+//!   al. 2018, `λ · mean(1[Q(z, a_demo) > Q(z, π(z))] · ‖π(z) − a_demo‖²)`.
+//!
 //! Output layers start in `U(−3e-3, 3e-3)` as in Lillicrap et al. Their L2 weight decay of the
 //! critic (1e-2) is available (`critic_weight_decay`, as PyTorch's Adam `weight_decay`) but off by
 //! default: with Adam the decay is normalised like the loss gradient, and where TD errors are small
@@ -79,7 +91,22 @@ pub struct DdpgConfig {
     /// without data there says the most and its gradient reaches π the least.
     #[serde(default)]
     pub action_l2: f64,
+    /// Standardise the networks' state input with fixed statistics ([`Ddpg::set_state_norm`]).
+    #[serde(default)]
+    pub state_norm: bool,
+    /// Two critics and the smaller target (TD3's clipped double Q).
+    #[serde(default)]
+    pub twin_critic: bool,
+    /// Clip the critic's target to `[low, high]` (the range of possible returns).
+    #[serde(default)]
+    pub target_clip: Option<(f64, f64)>,
+    /// Weight λ of the Q-filtered behaviour-cloning term on demonstration transitions.
+    #[serde(default)]
+    pub bc_weight: f64,
 }
+
+/// The smallest standard deviation a state entry is divided by.
+pub const NORM_MIN_STD: f32 = 1e-3;
 
 impl DdpgConfig {
     /// DESIGN.md's defaults for a state and action size.
@@ -99,6 +126,10 @@ impl DdpgConfig {
             final_bound: 3e-3,
             anchor_v: false,
             action_l2: 0.0,
+            state_norm: false,
+            twin_critic: false,
+            target_clip: None,
+            bc_weight: 0.0,
         }
     }
 }
@@ -146,9 +177,23 @@ impl Net {
     }
 }
 
+/// Demonstration transitions for the behaviour-cloning term: states and the actions taken.
+#[derive(Debug, Clone)]
+pub struct DemoBatch {
+    /// States `[B, state]`.
+    pub z: Tensor,
+    /// The demonstrator's actions `[B, action]`, normalised units.
+    pub a: Tensor,
+}
+
 /// Actor, critic, their targets, the reward head and their optimisers.
 pub struct Ddpg {
     cfg: DdpgConfig,
+    /// μ (`mean`) and σ (`std`) of the state standardisation, `[1, state]` each; 0 and 1 until
+    /// [`Ddpg::set_state_norm`]. Checkpointed with the networks when `state_norm` is on.
+    pub state_norm: Params,
+    /// The second critic and its target (`twin_critic`).
+    pub critic2: Option<(Net, Net)>,
     /// π.
     pub actor: Net,
     /// π′.
@@ -162,6 +207,7 @@ pub struct Ddpg {
     opt_actor: Adam,
     opt_critic: Adam,
     opt_reward: Adam,
+    opt_critic2: Option<Adam>,
 }
 
 fn adam(params: &Params, lr: f64, weight_decay: f64) -> Adam {
@@ -186,7 +232,20 @@ impl Ddpg {
         let critic = Net::new("critic", &critic_sizes, fb, seed + 1, device)?;
         let critic_target = Net::new("critic", &critic_sizes, fb, seed + 1, device)?;
         let reward = Net::new("reward", &reward_sizes, fb, seed + 2, device)?;
+        let critic2 = match cfg.twin_critic {
+            true => Some((
+                Net::new("critic", &critic_sizes, fb, seed + 3, device)?,
+                Net::new("critic", &critic_sizes, fb, seed + 3, device)?,
+            )),
+            false => None,
+        };
+        let mut state_norm = Params::new(device);
+        state_norm.insert("mean", Tensor::zeros((1, cfg.state), candle_core::DType::F32, device)?)?;
+        state_norm.insert("std", Tensor::ones((1, cfg.state), candle_core::DType::F32, device)?)?;
         Ok(Self {
+            opt_critic2: critic2.as_ref().map(|(c, _)| adam(&c.params, cfg.critic_lr, cfg.critic_weight_decay)),
+            critic2,
+            state_norm,
             opt_actor: adam(&actor.params, cfg.actor_lr, 0.0),
             opt_critic: adam(&critic.params, cfg.critic_lr, cfg.critic_weight_decay),
             opt_reward: adam(&reward.params, cfg.reward_lr, 0.0),
@@ -204,79 +263,163 @@ impl Ddpg {
         &self.cfg
     }
 
+    /// Sets the state standardisation's μ and σ (σ floored at [`NORM_MIN_STD`]); used only
+    /// when the configuration's `state_norm` is on.
+    pub fn set_state_norm(&self, mean: &[f32], std: &[f32]) -> Result<()> {
+        let n = self.cfg.state;
+        if mean.len() != n || std.len() != n {
+            candle_core::bail!("state statistics of {} and {} entries for a state of {n}", mean.len(), std.len());
+        }
+        let std: Vec<f32> = std.iter().map(|s| s.max(NORM_MIN_STD)).collect();
+        let dev = self.state_norm.device();
+        self.state_norm.get("mean").expect("declared").set(&Tensor::from_slice(mean, (1, n), dev)?)?;
+        self.state_norm.get("std").expect("declared").set(&Tensor::from_vec(std, (1, n), dev)?)
+    }
+
+    /// The networks' view of a state: standardised with `state_norm`, else itself.
+    fn input(&self, z: &Tensor) -> Result<Tensor> {
+        if !self.cfg.state_norm {
+            return Ok(z.clone());
+        }
+        let stat = |k: &str| self.state_norm.get(k).expect("declared").as_tensor().detach();
+        z.broadcast_sub(&stat("mean"))?.broadcast_div(&stat("std"))
+    }
+
+    /// μ and σ of the state standardisation when `state_norm` is on.
+    pub fn state_stats(&self) -> Result<Option<(Vec<f32>, Vec<f32>)>> {
+        if !self.cfg.state_norm {
+            return Ok(None);
+        }
+        let stat = |k: &str| self.state_norm.get(k).expect("declared").as_tensor().flatten_all()?.to_vec1::<f32>();
+        Ok(Some((stat("mean")?, stat("std")?)))
+    }
+
     /// π(z) in normalised action units, `[B, action]`.
     pub fn act(&self, z: &Tensor) -> Result<Tensor> {
-        self.actor.forward(z)?.tanh()
+        self.actor.forward(&self.input(z)?)?.tanh()
+    }
+
+    /// The critic's input for a state and (Q critic) an action.
+    fn critic_input(&self, z: &Tensor, a: Option<&Tensor>) -> Result<Tensor> {
+        let x = self.input(z)?;
+        match a {
+            Some(a) => Tensor::cat(&[&x, a], 1),
+            None => Ok(x),
+        }
     }
 
     /// Q(z, a) `[B, 1]`; with a V critic `V(Ψ(z, a))`, which needs Ψ. The critic's and Ψ's
     /// weights are held constant: gradients reach z and a only (the actor's loss, the planner).
     pub fn q(&self, z: &Tensor, a: &Tensor, psi: Option<&Dynamics>) -> Result<Tensor> {
         match self.cfg.critic {
-            CriticKind::Q => self.critic.forward_frozen(&Tensor::cat(&[z, a], 1)?),
-            CriticKind::V => self.critic.forward_frozen(&need(psi)?.next_state_frozen(z, a)?),
+            CriticKind::Q => self.critic.forward_frozen(&self.critic_input(z, Some(a))?),
+            CriticKind::V => {
+                self.critic.forward_frozen(&self.critic_input(&need(psi)?.next_state_frozen(z, a)?, None)?)
+            }
         }
     }
 
     /// V(z) `[B, 1]` (V critic only).
     pub fn v(&self, z: &Tensor) -> Result<Tensor> {
         assert_eq!(self.cfg.critic, CriticKind::V, "v() needs a V critic");
-        self.critic.forward(z)
+        self.critic.forward(&self.input(z)?)
     }
 
     /// r̂(z) `[B, 1]`, weights held constant.
     pub fn reward_of(&self, z: &Tensor) -> Result<Tensor> {
-        self.reward.forward_frozen(z)
+        self.reward.forward_frozen(&self.input(z)?)
     }
 
-    /// The critic's loss on a batch (Eq. 7 for Q, Eq. 9 as DESIGN.md reads it for V).
-    pub fn critic_loss(&self, b: &Batch, psi: Option<&Dynamics>) -> Result<Tensor> {
+    /// The critic's target `r + γ (1 − terminated) · next value`, detached: Q′(z′, π′(z′)), or
+    /// V′(Ψ(z′, π′(z′))); with `twin_critic` the smaller of the two targets; clipped with
+    /// `target_clip`.
+    pub fn bellman_target(&self, b: &Batch, psi: Option<&Dynamics>) -> Result<Tensor> {
         let not_done = (1.0 - &b.terminated)?;
-        let a_next = self.actor_target.forward_frozen(&b.z_next)?.tanh()?;
-        let (pred, next_value) = match self.cfg.critic {
-            CriticKind::Q => {
-                let q_next = self.critic_target.forward_frozen(&Tensor::cat(&[&b.z_next, &a_next], 1)?)?;
-                (self.critic.forward(&Tensor::cat(&[&b.z, &b.a], 1)?)?, q_next)
-            }
-            CriticKind::V => {
-                let v_next = self.critic_target.forward_frozen(&need(psi)?.next_state_frozen(&b.z_next, &a_next)?)?;
-                (self.critic.forward(&b.z_next)?, v_next)
-            }
+        let a_next = self.actor_target.forward_frozen(&self.input(&b.z_next)?)?.tanh()?.detach();
+        let x_next = match self.cfg.critic {
+            CriticKind::Q => self.critic_input(&b.z_next, Some(&a_next))?,
+            CriticKind::V => self.critic_input(&need(psi)?.next_state_frozen(&b.z_next, &a_next)?, None)?,
         };
-        let target = (&b.r + (not_done * next_value)? * self.cfg.gamma)?.detach();
-        let loss = (pred - &target)?.sqr()?.mean_all()?;
+        let mut next_value = self.critic_target.forward_frozen(&x_next)?;
+        if let Some((_, target2)) = &self.critic2 {
+            next_value = next_value.minimum(&target2.forward_frozen(&x_next)?)?;
+        }
+        let mut target = (&b.r + (not_done * next_value)? * self.cfg.gamma)?;
+        if let Some((low, high)) = self.cfg.target_clip {
+            target = target.clamp(low, high)?;
+        }
+        Ok(target.detach())
+    }
+
+    /// The critic's loss on a batch (Eq. 7 for Q, Eq. 9 as DESIGN.md reads it for V), against
+    /// [`Ddpg::bellman_target`]; the loss of `critic` given, the first critic or the second.
+    fn critic_loss_of(&self, critic: &Net, b: &Batch, target: &Tensor, psi: Option<&Dynamics>) -> Result<Tensor> {
+        let pred = match self.cfg.critic {
+            CriticKind::Q => critic.forward(&self.critic_input(&b.z, Some(&b.a))?)?,
+            CriticKind::V => critic.forward(&self.critic_input(&b.z_next, None)?)?,
+        };
+        let loss = (pred - target)?.sqr()?.mean_all()?;
         if self.cfg.critic == CriticKind::V && self.cfg.anchor_v {
             let predicted = need(psi)?.next_state_frozen(&b.z, &b.a)?.detach();
-            return loss + (self.critic.forward(&predicted)? - &target)?.sqr()?.mean_all()?;
+            return loss + (critic.forward(&self.critic_input(&predicted, None)?)? - target)?.sqr()?.mean_all()?;
         }
         Ok(loss)
     }
 
+    /// The (first) critic's loss on a batch (Eq. 7 for Q, Eq. 9 as DESIGN.md reads it for V).
+    pub fn critic_loss(&self, b: &Batch, psi: Option<&Dynamics>) -> Result<Tensor> {
+        self.critic_loss_of(&self.critic, b, &self.bellman_target(b, psi)?, psi)
+    }
+
     /// The actor's loss: −Q(z, π(z)) (Eq. 6) or −V(Ψ(z, π(z))) (Eq. 10), batch mean.
     pub fn actor_loss(&self, z: &Tensor, psi: Option<&Dynamics>) -> Result<Tensor> {
+        self.actor_loss_with(z, psi, None)
+    }
+
+    /// [`Ddpg::actor_loss`] plus, with `bc_weight` and demonstration transitions, the
+    /// Q-filtered behaviour-cloning term (Nair et al. 2018): the squared distance of π(z) to the
+    /// demonstrator's action, counted where the critic rates that action above π's.
+    pub fn actor_loss_with(&self, z: &Tensor, psi: Option<&Dynamics>, demos: Option<&DemoBatch>) -> Result<Tensor> {
         let a = self.act(z)?;
-        let loss = self.q(z, &a, psi)?.mean_all()?.neg()?;
-        match self.cfg.action_l2 {
-            0.0 => Ok(loss),
-            l2 => loss + (a.sqr()?.mean_all()? * l2)?,
+        let mut loss = self.q(z, &a, psi)?.mean_all()?.neg()?;
+        if self.cfg.action_l2 != 0.0 {
+            loss = (loss + (a.sqr()?.mean_all()? * self.cfg.action_l2)?)?;
         }
+        if let (Some(d), true) = (demos, self.cfg.bc_weight != 0.0) {
+            let pi = self.act(&d.z)?;
+            let better = self.q(&d.z, &d.a, psi)?.gt(&self.q(&d.z, &pi.detach(), psi)?)?.to_dtype(pi.dtype())?;
+            let dist = (pi - &d.a)?.sqr()?.sum_keepdim(1)?;
+            loss = (loss + (dist.mul(&better)?.mean_all()? * self.cfg.bc_weight)?)?;
+        }
+        Ok(loss)
     }
 
     /// The reward head's loss: mean squared error of r̂(z′) against the reward received there.
     pub fn reward_loss(&self, b: &Batch) -> Result<Tensor> {
-        (self.reward.forward(&b.z_next)? - &b.r)?.sqr()?.mean_all()
+        (self.reward.forward(&self.input(&b.z_next)?)? - &b.r)?.sqr()?.mean_all()
     }
 
     /// One Adam step on the critic; returns its loss.
+    /// With `twin_critic` the second critic takes a step on the same target too.
     pub fn update_critic(&mut self, b: &Batch, psi: Option<&Dynamics>) -> Result<f32> {
-        let loss = self.critic_loss(b, psi)?;
+        let target = self.bellman_target(b, psi)?;
+        let loss = self.critic_loss_of(&self.critic, b, &target, psi)?;
         self.opt_critic.backward_step(&loss)?;
+        if let Some((c2, _)) = &self.critic2 {
+            let loss2 = self.critic_loss_of(c2, b, &target, psi)?;
+            self.opt_critic2.as_mut().expect("built with the second critic").backward_step(&loss2)?;
+        }
         loss.to_scalar()
     }
 
     /// One Adam step on the actor; returns its loss.
     pub fn update_actor(&mut self, z: &Tensor, psi: Option<&Dynamics>) -> Result<f32> {
-        let loss = self.actor_loss(z, psi)?;
+        self.update_actor_with(z, psi, None)
+    }
+
+    /// One Adam step on [`Ddpg::actor_loss_with`]; returns its loss.
+    pub fn update_actor_with(&mut self, z: &Tensor, psi: Option<&Dynamics>, demos: Option<&DemoBatch>) -> Result<f32> {
+        let loss = self.actor_loss_with(z, psi, demos)?;
         self.opt_actor.backward_step(&loss)?;
         loss.to_scalar()
     }
@@ -291,27 +434,41 @@ impl Ddpg {
     /// Soft target updates with τ.
     pub fn update_targets(&self) -> Result<()> {
         self.actor_target.params.soft_update(&self.actor.params, self.cfg.tau)?;
+        if let Some((c2, t2)) = &self.critic2 {
+            t2.params.soft_update(&c2.params, self.cfg.tau)?;
+        }
         self.critic_target.params.soft_update(&self.critic.params, self.cfg.tau)
     }
 
-    /// The optimisers by checkpoint prefix (actor, critic, reward head).
-    pub fn optimisers_mut(&mut self) -> [(&'static str, &mut Adam); 3] {
-        [
+    /// The optimisers by checkpoint prefix (actor, critic, reward head, second critic).
+    pub fn optimisers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
+        let mut all = vec![
             ("adam.actor.", &mut self.opt_actor),
             ("adam.critic.", &mut self.opt_critic),
             ("adam.reward.", &mut self.opt_reward),
-        ]
+        ];
+        if let Some(opt) = self.opt_critic2.as_mut() {
+            all.push(("adam.critic2.", opt));
+        }
+        all
     }
 
-    /// Every network by checkpoint prefix.
-    pub fn networks(&self) -> [(&'static str, &Params); 5] {
-        [
+    /// Every network by checkpoint prefix, and the state statistics when `state_norm` is on.
+    pub fn networks(&self) -> Vec<(&'static str, &Params)> {
+        let mut all = vec![
             ("actor.", &self.actor.params),
             ("actor_target.", &self.actor_target.params),
             ("critic.", &self.critic.params),
             ("critic_target.", &self.critic_target.params),
             ("reward.", &self.reward.params),
-        ]
+        ];
+        if let Some((c2, t2)) = &self.critic2 {
+            all.extend([("critic2.", &c2.params), ("critic2_target.", &t2.params)]);
+        }
+        if self.cfg.state_norm {
+            all.push(("state_norm.", &self.state_norm));
+        }
+        all
     }
 }
 

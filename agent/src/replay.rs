@@ -189,6 +189,19 @@ impl Replay {
     /// A uniformly sampled batch as tensors.
     pub fn sample(&mut self, n: usize, device: &Device) -> candle_core::Result<Batch> {
         let idx = self.sample_indices(n);
+        self.gather(&idx, device)
+    }
+
+    /// A batch drawn uniformly from the first `count` slots (the demonstrations a run was seeded
+    /// with, while the ring has not wrapped), with the buffer's own random stream.
+    pub fn sample_first(&mut self, n: usize, count: usize, device: &Device) -> candle_core::Result<Batch> {
+        assert!(count > 0 && count <= self.len, "sampling {count} first slots of {}", self.len);
+        let idx: Vec<usize> = (0..n).map(|_| self.rng.random_range(0..count)).collect();
+        self.gather(&idx, device)
+    }
+
+    fn gather(&self, idx: &[usize], device: &Device) -> candle_core::Result<Batch> {
+        let n = idx.len();
         let (s, m) = (self.state, self.action);
         let gather = |src: &[f32], w: usize| {
             idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].iter().copied()).collect::<Vec<f32>>()

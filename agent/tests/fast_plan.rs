@@ -45,7 +45,19 @@ fn scale_last_layer(params: &Params, factor: f64) {
 /// Random networks: actor and critic 400-300, Ψ 400-400, latent 20, 6 actions.
 /// `head`: Ψ̄'s residual and sphere settings.
 fn paper_networks(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool)) -> (Ddpg, Dynamics) {
-    let ddpg = Ddpg::new(DdpgConfig::paper(LATENT * stack, ACTIONS, kind), seed, &CPU).unwrap();
+    paper_networks_with(kind, stack, seed, head, false)
+}
+
+/// [`paper_networks`], with `norm` a state standardisation of μ, σ drawn per entry.
+fn paper_networks_with(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool), norm: bool) -> (Ddpg, Dynamics) {
+    let cfg = DdpgConfig { state_norm: norm, ..DdpgConfig::paper(LATENT * stack, ACTIONS, kind) };
+    let ddpg = Ddpg::new(cfg, seed, &CPU).unwrap();
+    if norm {
+        let mut r = rng(seed + 50);
+        let mean = uniform(LATENT * stack, 0.5, &mut r);
+        let std: Vec<f32> = uniform(LATENT * stack, 1.0, &mut r).iter().map(|u| 0.05 + 0.5 * (u + 1.0)).collect();
+        ddpg.set_state_norm(&mean, &std).unwrap();
+    }
     let (residual, sphere) = head;
     let psi_cfg = DynamicsConfig { residual, sphere, ..DynamicsConfig::paper(LATENT, stack, ACTIONS) };
     let psi = Dynamics::new(psi_cfg, seed + 10, &CPU).unwrap();
@@ -73,7 +85,12 @@ fn max_abs(v: &[f32]) -> f32 {
 
 /// Fast against candle for every objective and horizon on one pair of networks.
 fn check_against_candle(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool)) {
-    let (ddpg, psi) = paper_networks(kind, stack, seed, head);
+    check_against_candle_with(kind, stack, seed, head, false)
+}
+
+/// [`check_against_candle`], with a state standardisation when `norm`.
+fn check_against_candle_with(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool), norm: bool) {
+    let (ddpg, psi) = paper_networks_with(kind, stack, seed, head, norm);
     let mut r = rng(seed + 100);
     let mut case = 0;
     let (mut worst_value, mut worst_grad, mut worst_plan) = (0.0f64, 0.0f32, 0.0f32);
@@ -81,7 +98,7 @@ fn check_against_candle(kind: CriticKind, stack: usize, seed: u64, head: (bool, 
         for h in HORIZONS {
             let problem = Problem { ddpg: &ddpg, psi: &psi, objective, weights: weights(case).values(h) };
             case += 1;
-            let label = format!("{kind:?} critic, stack {stack}, Ψ head {head:?}, {objective:?}, H = {h}");
+            let label = format!("{kind:?} critic, stack {stack}, Ψ head {head:?}, norm {norm}, {objective:?}, H = {h}");
             let mut fast = FastProblem::<f32>::new(&problem).unwrap();
             let z0 = uniform(LATENT * stack, 1.0, &mut r);
 
@@ -140,6 +157,13 @@ fn residual_and_sphere_heads_match_candle() {
         check_against_candle(CriticKind::Q, 1, 20 + i as u64, head);
         check_against_candle(CriticKind::V, 3, 30 + i as u64, head);
     }
+}
+
+/// A standardised state input, which the fast path folds into the first layers.
+#[test]
+fn a_standardised_state_input_matches_candle() {
+    check_against_candle_with(CriticKind::Q, 1, 40, (false, false), true);
+    check_against_candle_with(CriticKind::V, 3, 41, (true, false), true);
 }
 
 /// Calls share buffers, not state: a call in between changes nothing.

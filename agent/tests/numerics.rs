@@ -332,3 +332,95 @@ fn weights_follow_their_definitions() {
     let exp = Weights::Exponential { rate: 0.5 }.values(2);
     assert!((exp[0] - 4.0 / 7.0).abs() < 1e-12 && (exp[2] - 1.0 / 7.0).abs() < 1e-12);
 }
+
+/// `small`'s networks under another configuration (the same fills; the second critic, when
+/// built, phases 6 and 10).
+fn small_as(edit: impl FnOnce(DdpgConfig) -> DdpgConfig) -> Ddpg {
+    let (q, _) = small(CriticKind::Q);
+    let ddpg = Ddpg::new(edit(q.config().clone()), 0, &CPU).unwrap();
+    let mut nets = vec![
+        (0.0, &ddpg.actor.params),
+        (1.0, &ddpg.actor_target.params),
+        (2.0, &ddpg.critic.params),
+        (3.0, &ddpg.critic_target.params),
+    ];
+    if let Some((c2, t2)) = &ddpg.critic2 {
+        nets.extend([(6.0, &c2.params), (10.0, &t2.params)]);
+    }
+    for (phase, params) in nets {
+        fill(params, phase, 0.0);
+    }
+    ddpg
+}
+
+// The reference (numpy, with fill, mlp, pi and Q of the reference above):
+// critic2, critic2_t = fill(critic shapes, 6.0), fill(critic shapes, 10.0)
+// an = pi(actor_t, zn); y = r + gamma*(1-term)*min(Q(critic_t, zn, an), Q(critic2_t, zn, an))
+//   -> y = (0.55937002, -0.5): row 0 takes the second target (-0.4896 < -0.4358)
+// twin loss1 = mean((Q(critic, z, a) - y)**2) = 0.3003557365492893
+// twin loss2 = mean((Q(critic2, z, a) - y)**2) = 0.603136688967635
+// clipped    = mean((Q(critic, z, a) - clip(r + gamma*(1-term)*Q(critic_t, zn, an), -0.3, 0.5))**2)
+//            = 0.1977178639258611
+#[test]
+fn the_twin_critic_takes_the_smaller_target_and_the_clip_bounds_it() {
+    let b = batch();
+    let twin = small_as(|c| DdpgConfig { twin_critic: true, ..c });
+    let y = twin.bellman_target(&b, None).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    close(y[0] as f64, 0.55937002, 1e-5);
+    close(y[1] as f64, -0.5, 1e-6);
+    close(scalar(twin.critic_loss(&b, None).unwrap()), 0.3003557365492893, 1e-5);
+    let single = small_as(|c| c);
+    close(scalar(single.critic_loss(&b, None).unwrap()), 0.33272800623116233, 1e-5);
+    let clipped = small_as(|c| DdpgConfig { target_clip: Some((-0.3, 0.5)), ..c });
+    close(scalar(clipped.critic_loss(&b, None).unwrap()), 0.1977178639258611, 1e-5);
+
+    // One update moves both critics, each towards the shared target: the second's loss is the
+    // numpy value before its step and smaller after it.
+    let mut twin = twin;
+    let (c2_before, t2_before) = {
+        let (c2, t2) = twin.critic2.as_ref().unwrap();
+        (snapshot(&[&c2.params]), snapshot(&[&t2.params]))
+    };
+    twin.update_critic(&b, None).unwrap();
+    let (c2, t2) = twin.critic2.as_ref().unwrap();
+    assert_ne!(snapshot(&[&c2.params]), c2_before);
+    assert_eq!(snapshot(&[&t2.params]), t2_before, "targets move only in update_targets");
+    twin.update_targets().unwrap();
+    assert_ne!(snapshot(&[&twin.critic2.as_ref().unwrap().1.params]), t2_before);
+    let names: Vec<&str> = twin.networks().iter().map(|(p, _)| *p).collect();
+    assert!(names.contains(&"critic2.") && names.contains(&"critic2_target."), "{names:?}");
+}
+
+// Behaviour cloning with the Q-filter (numpy, as above): demonstrations zd, ad below;
+// mask = Q(critic, zd, ad) > Q(critic, zd, pi(actor, zd)) = (1, 0, 0)
+//   (Q at ad: -0.08109, -0.07958, -0.08330; at π: -0.08299, -0.07506, -0.08065)
+// loss = q_actor_loss + 0.7 * mean(mask * sum((pi(actor, zd) - ad)**2, 1)) = 0.10642887217855251
+#[test]
+fn behaviour_cloning_counts_only_the_demonstrations_the_critic_prefers() {
+    let b = batch();
+    let bc = small_as(|c| DdpgConfig { bc_weight: 0.7, ..c });
+    let demos = agent::ddpg::DemoBatch {
+        z: Tensor::from_vec(vec![0.2f32, -0.1, -0.4, 0.3, 0.5, 0.5], (3, 2), &CPU).unwrap(),
+        a: t1(&[0.9, -0.2, 0.1]),
+    };
+    close(scalar(bc.actor_loss_with(&b.z, None, Some(&demos)).unwrap()), 0.10642887217855251, 1e-5);
+    close(scalar(bc.actor_loss_with(&b.z, None, None).unwrap()), 0.08136778464375355, 1e-5);
+    check_actor_gradient(&bc, &|| bc.actor_loss_with(&b.z, None, Some(&demos)).unwrap());
+}
+
+// A standardised state (numpy, as above, with mu = (0.1, -0.3), sd = (0.5, 2.0)):
+// zs, zns = (z - mu)/sd, (zn - mu)/sd; the critic loss and the actor loss on zs, zns:
+// critic 0.33008448298702964, actor 0.08057706431989194
+#[test]
+fn a_standardised_state_is_what_the_networks_see() {
+    let b = batch();
+    let norm = small_as(|c| DdpgConfig { state_norm: true, ..c });
+    norm.set_state_norm(&[0.1, -0.3], &[0.5, 2.0]).unwrap();
+    close(scalar(norm.critic_loss(&b, None).unwrap()), 0.33008448298702964, 1e-5);
+    close(scalar(norm.actor_loss(&b.z, None).unwrap()), 0.08057706431989194, 1e-5);
+    assert!(norm.networks().iter().any(|(p, _)| *p == "state_norm."), "the statistics are checkpointed");
+    assert!(norm.set_state_norm(&[0.1], &[0.5]).is_err(), "statistics of the wrong size are refused");
+    let off = small_as(|c| c);
+    off.set_state_norm(&[0.1, -0.3], &[0.5, 2.0]).unwrap();
+    close(scalar(off.actor_loss(&b.z, None).unwrap()), 0.08136778464375355, 1e-5);
+}

@@ -93,5 +93,46 @@ fn vector_demonstrations_seed_the_replay_buffer_without_an_embedding() {
         }
     }
     assert!(replay.len() > 20 && replay.len() <= 30, "{} transitions", replay.len());
+
+    // --obs-norm standardises with every demonstrated state, the failed episode's too: the
+    // checkpointed μ and σ are those of the 3 × 11 observations, computed here from the model.
+    let train = |extra: &[&str], out: &std::path::Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_agent"))
+            .args(["train", "--env", &server.key, "--connect", &server.endpoint, "--obs-key", "vec"])
+            .args(["--episodes", "1", "--iterations", "5", "--batch", "4", "--eval-episodes", "0"])
+            .args(extra)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let normed = dir.join("normed");
+    let done =
+        train(&["--demos", &dir_arg, "--obs-norm", "true", "--bc-weight", "1", "--twin-critic", "true"], &normed);
+    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    let mut states: Vec<Vec<f32>> = Vec::new();
+    for seed in 5..8u64 {
+        let mut m = MockModel::reset(seed, 2, 4, 4);
+        states.push(m.vec());
+        for _ in 0..10 {
+            let a = policy(seed, &m.x);
+            m.step(&a);
+            states.push(m.vec());
+        }
+    }
+    let n = states.len() as f64;
+    let nets =
+        candle_core::safetensors::load(normed.join("checkpoint/nets.safetensors"), &candle_core::Device::Cpu).unwrap();
+    let stat = |k: &str| nets[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    for (j, (mu, sd)) in stat("state_norm.mean").iter().zip(stat("state_norm.std")).enumerate() {
+        let mean = states.iter().map(|z| z[j] as f64).sum::<f64>() / n;
+        let var = states.iter().map(|z| (z[j] as f64 - mean).powi(2)).sum::<f64>() / n;
+        assert!((*mu as f64 - mean).abs() < 1e-5, "entry {j}: μ {mu} vs {mean}");
+        assert!((sd as f64 - var.sqrt().max(1e-3)).abs() < 1e-5, "entry {j}: σ {sd} vs {}", var.sqrt());
+    }
+    assert!(nets.contains_key("critic2.critic.0.weight"), "the second critic is checkpointed");
+    let refused = train(&["--obs-norm", "true"], &dir.join("refused"));
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("pass --demos DIR"), "{refused:?}");
     std::fs::remove_dir_all(dir).unwrap();
 }

@@ -65,17 +65,29 @@ fn replay_pushed(out: &std::path::Path) -> (usize, u64) {
 
 #[test]
 fn a_run_killed_with_sigkill_resumes_at_its_checkpoint_and_ends_as_an_uninterrupted_one() {
+    killed_and_resumed(&[]);
+}
+
+/// The same with TD3's second critic and delayed actor (their networks, optimiser and update
+/// counter are checkpointed too; 60 iterations per episode are not a multiple of the delay, so a
+/// counter restarted at 0 would change the run) and a clipped target.
+#[test]
+fn a_killed_td3_run_resumes_as_an_uninterrupted_one() {
+    killed_and_resumed(&["--twin-critic", "true", "--policy-delay", "7", "--target-clip", "-30,30"]);
+}
+
+fn killed_and_resumed(flags: &[&str]) {
     // A TTL far longer than the test: only the dead agent's vanished liveliness token can free the
     // env for the resumed one in time.
     let server = Server::start("py_envs/Mock-v0", &unique_key("resume"), &["--lease-ttl", "600"]);
     let watch = agent::env::ZenohEnv::connect(&server.key, server.client()).unwrap();
     let tmp = std::env::temp_dir().join(format!("rlenv-resume-{}", agent::env::random_hex(6)));
     let (whole, cut) = (tmp.join("whole"), tmp.join("cut"));
-    assert!(train_cmd(&server, &whole, &[]).status().unwrap().success());
+    assert!(train_cmd(&server, &whole, flags).status().unwrap().success());
     let reference = rows_of(&whole.join("metrics.csv"));
     assert_eq!(reference.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..8).collect::<Vec<_>>());
 
-    let mut child = train_cmd(&server, &cut, &[]).spawn().unwrap();
+    let mut child = train_cmd(&server, &cut, flags).spawn().unwrap();
     let start = std::time::Instant::now();
     while std::fs::read_to_string(cut.join("metrics.csv")).map_or(0, |t| t.lines().count()) < 6 {
         assert!(start.elapsed().as_secs() < 60, "the run made no progress");
@@ -97,13 +109,16 @@ fn a_run_killed_with_sigkill_resumes_at_its_checkpoint_and_ends_as_an_uninterrup
     std::fs::create_dir_all(&orphan).unwrap();
     std::fs::copy(cut.join("metrics.csv"), orphan.join("metrics.csv")).unwrap();
     let csv_before = std::fs::read(orphan.join("metrics.csv")).unwrap();
-    let orphaned = train_cmd(&server, &orphan, &["--resume"]).stderr(std::process::Stdio::piped()).output().unwrap();
+    let orphaned = train_cmd(&server, &orphan, &[flags, &["--resume"]].concat())
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
     assert!(!orphaned.status.success());
     assert!(String::from_utf8_lossy(&orphaned.stderr).contains("no checkpoint"), "{orphaned:?}");
     assert_eq!(std::fs::read(orphan.join("metrics.csv")).unwrap(), csv_before, "the CSV is untouched");
-    let refused = train_cmd(&server, &cut, &[]).status().unwrap();
+    let refused = train_cmd(&server, &cut, flags).status().unwrap();
     assert!(!refused.success(), "a second run into the same --out without --resume is refused");
-    let resumed = train_cmd(&server, &cut, &["--resume"]).output().unwrap();
+    let resumed = train_cmd(&server, &cut, &[flags, &["--resume"]].concat()).output().unwrap();
     assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
     let rows = rows_of(&cut.join("metrics.csv"));
     assert_eq!(rows.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..8).collect::<Vec<_>>(), "no gap, no duplicate");

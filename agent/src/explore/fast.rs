@@ -311,6 +311,21 @@ impl<T: Real> Dense<T> {
         Ok(())
     }
 
+    /// Folds a standardisation of the first `mean.len()` inputs, x ↦ (x − μ) / σ, into the
+    /// weights and bias, so the layer reads raw inputs.
+    fn fold_input(&mut self, mean: &[f32], std: &[f32]) {
+        for (i, (&mu, &sd)) in mean.iter().zip(std).enumerate() {
+            for o in 0..self.outputs {
+                let k = match self.layout {
+                    Layout::InputMajor => i * self.outputs + o,
+                    Layout::OutputMajor => o * self.inputs + i,
+                };
+                self.w[k] = self.w[k] * T::from_f64(1.0 / sd as f64);
+                self.bias[o] += self.w[k] * T::from_f32(-mu);
+            }
+        }
+    }
+
     /// Row `k` of the stored weights: input `k`'s or output `k`'s, by the layout.
     #[inline(always)]
     fn row(&self, k: usize) -> &[T] {
@@ -614,6 +629,11 @@ impl<T: Real> FastProblem<T> {
         self.critic_kind = ddpg.config().critic;
         self.actor.load(ddpg.actor.mlp())?;
         self.critic.load(ddpg.critic.mlp())?;
+        let stats = ddpg.state_stats()?;
+        if let Some((mean, std)) = &stats {
+            self.actor.layers[0].fold_input(mean, std);
+            self.critic.layers[0].fold_input(mean, std);
+        }
         self.psi.load(problem.psi.mlp())?;
         let (s, m) = (self.state, self.action);
         let critic_in = if self.critic_kind == CriticKind::Q { s + m } else { s };
@@ -642,6 +662,9 @@ impl<T: Real> FastProblem<T> {
                 self.reward_terms.extend((1..h).map(|j| Term { j, weight: w(j) }));
                 self.critic_terms.push(Term { j: h, weight: w(h) });
                 self.reward.load(ddpg.reward.mlp())?;
+                if let Some((mean, std)) = &stats {
+                    self.reward.layers[0].fold_input(mean, std);
+                }
                 if (self.reward.inputs(), self.reward.outputs()) != (s, 1) {
                     candle_core::bail!("r̂ must map a state to one value");
                 }

@@ -82,8 +82,15 @@ impl Trainer {
             anchor_v: cfg.anchor_v,
             action_l2: cfg.action_l2,
             critic_weight_decay: cfg.critic_weight_decay,
+            state_norm: cfg.obs_norm,
+            twin_critic: cfg.twin_critic,
+            target_clip: target_clip(cfg)?,
+            bc_weight: cfg.bc_weight,
             ..DdpgConfig::paper(state, m, cfg.critic)
         };
+        if cfg.demos.is_none() && (cfg.obs_norm || cfg.bc_weight != 0.0) {
+            return Err(config_err("--obs-norm and --bc-weight learn from the demonstrations: pass --demos DIR"));
+        }
         let ddpg = Ddpg::new(ddpg_cfg, seed_for(cfg.seed, "ddpg"), &Device::Cpu)?;
         let psi_cfg = DynamicsConfig {
             hidden: cfg.psi_hidden.clone(),
@@ -127,12 +134,18 @@ impl Trainer {
             session_start: Instant::now(),
             wall_at_start: 0.0,
             reconnect: None,
+            demo_transitions: 0,
         };
         if let Some(dir) = &cfg.demos {
             let episodes = trainer.demo_episodes(dir, &low, &high)?;
             let n = crate::pretrain::seed_replay(&mut trainer.replay, &episodes, cfg.demo_successes);
+            trainer.demo_transitions = trainer.replay.len();
             if n < cfg.demo_successes {
                 eprintln!("agent: note: only {n} successful demonstrations in {}", dir.display());
+            }
+            if cfg.obs_norm {
+                let (mean, std) = state_stats(&episodes, state);
+                trainer.ddpg.set_state_norm(&mean, &std)?;
             }
         }
         Ok(trainer)
@@ -178,6 +191,26 @@ impl Trainer {
             success: last("is_success")?,
         })
     }
+}
+
+/// `--target-clip` as a range.
+fn target_clip(cfg: &RunConfig) -> Result<Option<(f64, f64)>, TrainError> {
+    match cfg.target_clip.as_deref() {
+        None => Ok(None),
+        Some(&[low, high]) if low < high => Ok(Some((low, high))),
+        Some(v) => Err(config_err(format!("--target-clip takes LOW,HIGH with LOW < HIGH, not {v:?}"))),
+    }
+}
+
+/// Per-entry mean and standard deviation (population) of every state of every episode.
+pub(crate) fn state_stats(episodes: &[DemoEpisode], state: usize) -> (Vec<f32>, Vec<f32>) {
+    let all = || episodes.iter().flat_map(|e| e.states.iter());
+    let n = all().count().max(1) as f64;
+    let mut mean = vec![0.0f64; state];
+    all().for_each(|z| z.iter().zip(&mut mean).for_each(|(&x, m)| *m += x as f64 / n));
+    let mut var = vec![0.0f64; state];
+    all().for_each(|z| z.iter().zip(&mean).zip(&mut var).for_each(|((&x, m), v)| *v += (x as f64 - m).powi(2) / n));
+    (mean.iter().map(|&m| m as f32).collect(), var.iter().map(|v| v.sqrt() as f32).collect())
 }
 
 fn demo_err(rec: &Recording, message: String) -> TrainError {

@@ -67,6 +67,30 @@ pub struct RunConfig {
     /// paper; DDPG + HER uses 1.0 on sparse-reward robot tasks): keeps π off the bounds.
     #[arg(long, default_value_t = 0.0)]
     pub action_l2: f64,
+    /// Standardise the networks' state input, (z − μ) / σ per entry, with μ and σ of every state
+    /// of the --demos recordings (not in the paper; HER's input normaliser, fixed). Needs --demos.
+    /// Ψ, the replay buffer and the planner keep raw states.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub obs_norm: bool,
+    /// TD3's clipped double Q (Fujimoto et al. 2018): two critics, each trained towards the
+    /// smaller of their targets (not in the paper; against a critic that overestimates).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub twin_critic: bool,
+    /// Update the actor and the target networks every N-th training iteration only (TD3: 2).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub policy_delay: u64,
+    /// Clip the critic's target to LOW,HIGH, the range of possible returns (e.g. −1,20 on the
+    /// Baxter twin: one −1 at an exit, at most 1 per step for 20 steps).
+    #[arg(long, value_delimiter = ',', value_name = "LOW,HIGH", allow_hyphen_values = true)]
+    pub target_clip: Option<Vec<f64>>,
+    /// Weight λ of behaviour cloning on the demonstrations in the buffer, with the Q-filter of
+    /// Nair et al. 2018: λ · mean(1[Q(z, a_demo) > Q(z, π(z))] ‖π(z) − a_demo‖²) joins the
+    /// actor's loss (not in the paper). Needs --demos.
+    #[arg(long, default_value_t = 0.0)]
+    pub bc_weight: f64,
+    /// Demonstration transitions per behaviour-cloning batch (drawn with replacement).
+    #[arg(long, default_value_t = 32)]
+    pub bc_batch: usize,
     /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
     #[arg(long, value_enum, default_value = "q")]
     pub objective: Objective,
@@ -322,10 +346,14 @@ mod tests {
         assert_eq!((c.explore, c.anchor_v, c.demo_successes), (ExploreKind::Trajopt, true, 3));
         assert_eq!((c.actor_hidden, c.ou_dt, c.updates_per_step, c.sigma), (vec![64, 32], 0.01, Some(2), 1.0));
         assert_eq!(c.critic_hidden, [400, 300], "what the table leaves out keeps its default");
+        let t: toml::Table = toml::from_str("target-clip = [-1, 20.5]\ntwin-critic = true\npolicy-delay = 2").unwrap();
+        let c = RunConfig::from_table(&t).unwrap();
+        assert_eq!((c.target_clip, c.twin_critic, c.policy_delay), (Some(vec![-1.0, 20.5]), true, 2));
         let bad = |text: &str| RunConfig::from_table(&toml::from_str(text).unwrap()).unwrap_err().to_string();
         assert!(bad("horizn = 3").contains("`horizn` is not a setting"));
         let e = bad("horizon = \"three\"");
         assert!(e.contains("'three'") && e.contains("--horizon"), "{e}");
+        assert!(bad("policy-delay = 0").contains("--policy-delay"));
         let e = bad("filter = 1");
         assert!(e.contains("--filter"), "{e}");
     }

@@ -151,6 +151,9 @@ impl EpisodeMetrics {
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Progress {
     episode: u64,
+    /// Training iterations so far (the actor's and targets' delay counts them).
+    #[serde(default)]
+    updates: u64,
     env_steps: u64,
     workspace_exits: u64,
     wall_time: f64,
@@ -184,6 +187,8 @@ pub struct Trainer {
     wall_at_start: f64,
     /// How long to wait for a lost env server ([`Trainer::set_reconnect`]).
     reconnect: Option<Duration>,
+    /// Demonstration transitions at the start of the buffer (behaviour cloning draws from them).
+    demo_transitions: usize,
 }
 
 impl Trainer {
@@ -360,6 +365,10 @@ impl Trainer {
         let latent = self.psi.config().latent;
         let state = self.psi.config().state();
         let v_critic = self.ddpg.config().critic == crate::ddpg::CriticKind::V;
+        // Behaviour cloning reads the demonstrations in the buffer's first slots, which stay
+        // there until the ring wraps.
+        let bc =
+            self.cfg.bc_weight != 0.0 && self.demo_transitions > 0 && self.replay.pushed() <= self.replay.len() as u64;
         let mut total = 0.0;
         for _ in 0..n {
             let b = self.replay.sample(self.cfg.batch, &Device::Cpu)?;
@@ -367,11 +376,21 @@ impl Trainer {
             total += self.psi.update(&b.z, &b.a, &newest)? as f64;
             let psi = v_critic.then_some(&self.psi);
             self.ddpg.update_critic(&b, psi)?;
-            self.ddpg.update_actor(&b.z, psi)?;
+            if self.progress.updates % self.cfg.policy_delay == 0 {
+                let demos = match bc {
+                    true => {
+                        let d = self.replay.sample_first(self.cfg.bc_batch, self.demo_transitions, &Device::Cpu)?;
+                        Some(crate::ddpg::DemoBatch { z: d.z, a: d.a })
+                    }
+                    false => None,
+                };
+                self.ddpg.update_actor_with(&b.z, psi, demos.as_ref())?;
+                self.ddpg.update_targets()?;
+            }
             if self.objective == Objective::Rq {
                 self.ddpg.update_reward(&b)?;
             }
-            self.ddpg.update_targets()?;
+            self.progress.updates += 1;
         }
         Ok(Some(total / n as f64))
     }
