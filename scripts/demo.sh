@@ -1,9 +1,16 @@
 #!/usr/bin/env bash
 # `make demo`: the main job on the embedded default (Zenoh peer mode on loopback). On the Baxter
-# insertion twin: collect demonstrations through the env server, pretrain the embedding and Ψ
-# from their pixels, then train DDPG (V critic) with constrained latent trajectory optimisation
-# and with OU noise, two seeds each, two env servers in parallel; write the learning curves (PNG)
-# and the Table-I success table. Everything lands in runs/demo/; rerunning continues what is there.
+# insertion twin: collect 50 demonstrations through the env server, take the embedding and Ψ
+# pretrained from their pixels, then train DDPG (V critic) with constrained latent trajectory
+# optimisation and with OU noise, two seeds each, two env servers in parallel; write the learning
+# curves (PNG) and the Table-I success table. Everything lands in runs/demo/; rerunning continues
+# what is there.
+#
+# The embedding: by default the one committed in results/baxter/table1/pretrained, which
+# `agent pretrain --tcn-updates 1500 --psi-updates 5000` made from the 50 demonstrations this
+# collector gives (recorded before the spec gained the hard envelope, so training notes "another
+# spec"); pretraining it takes longer than the whole demo on 2 cores. DEMO_PRETRAIN=1 pretrains a new one here instead (about 10-40 minutes more,
+# and another embedding moves the results: RESULTS.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
@@ -15,19 +22,25 @@ mkdir -p runs/demo
 if [ ! -f "$DEMOS/summary.json" ]; then
   echo "== 1/3 demonstrations: the scripted demonstrator on the twin, recorded by the env server"
   rm -rf "$DEMOS"
-  .venv/bin/python -m py_envs.baxter.collect --out "$DEMOS" --episodes 20 --seed 0
+  .venv/bin/python -m py_envs.baxter.collect --out "$DEMOS" --episodes 50 --seed 0
 else
   echo "== 1/3 demonstrations: reusing $DEMOS"
 fi
 
 if [ ! -f "$PRE/meta.json" ]; then
-  echo "== 2/3 pretraining the embedding (Eqs. 1-2) and Ψ (Eq. 5) from the demonstrations' pixels"
-  $AGENT pretrain --demos "$DEMOS" --out "$PRE" --tcn-updates 250 --psi-updates 1500
+  if [ "${DEMO_PRETRAIN:-0}" = 1 ]; then
+    echo "== 2/3 pretraining the embedding (Eqs. 1-2) and Ψ (Eq. 5) from the demonstrations' pixels"
+    $AGENT pretrain --demos "$DEMOS" --out "$PRE" --tcn-updates 1500 --psi-updates 5000
+  else
+    echo "== 2/3 the embedding and Ψ pretrained from these demonstrations (results/baxter/table1/pretrained)"
+    mkdir -p "$PRE"
+    cp results/baxter/table1/pretrained/meta.json results/baxter/table1/pretrained/nets.safetensors "$PRE/"
+  fi
 else
   echo "== 2/3 pretrained networks: reusing $PRE"
 fi
 
-echo "== 3/3 training: constrained trajopt (H=3) vs OU, 2 seeds each, on two twin servers"
+echo "== 3/3 training: constrained trajopt (H=1) vs OU, 2 seeds each, on two twin servers"
 $AGENT experiment configs/demo.toml --resume
 echo
 echo "evaluation returns per episode: runs/demo/experiment/<method>/seed<k>/metrics.csv (eval_return)"

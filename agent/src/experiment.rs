@@ -562,6 +562,23 @@ mod tests {
     }
 
     #[test]
+    fn every_committed_experiment_file_parses_with_every_method() {
+        // A key `agent train` does not know, or a value it does not take, fails here rather than
+        // minutes into `make demo` or a long experiment.
+        let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let mut files = 0;
+        for entry in std::fs::read_dir(&configs).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let cfg = ExperimentConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert!(!cfg.runs().is_empty(), "{}", path.display());
+                files += 1;
+            }
+        }
+        assert!(files >= 10, "only {files} experiment files in {}", configs.display());
+    }
+
+    #[test]
     fn flags_the_experiment_sets_itself_and_bad_names_are_refused() {
         let e = config("out = \"o\"\nseeds = [0]\n[methods.a]\nseed = 3\n").unwrap_err().to_string();
         assert!(e.contains("[a] sets `seed`"), "{e}");
