@@ -131,6 +131,15 @@ fn vector_demonstrations_seed_the_replay_buffer_without_an_embedding() {
         assert!((sd as f64 - var.sqrt().max(1e-3)).abs() < 1e-5, "entry {j}: σ {sd} vs {}", var.sqrt());
     }
     assert!(nets.contains_key("critic2.critic.0.weight"), "the second critic is checkpointed");
+    // `agent eval` builds the run without its demonstrations: the statistics come from the
+    // checkpoint.
+    let eval = std::process::Command::new(env!("CARGO_BIN_EXE_agent"))
+        .args(["eval", "--env", &server.key, "--connect", &server.endpoint, "--episodes", "1", "--run"])
+        .arg(&normed)
+        .output()
+        .unwrap();
+    assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+    assert!(String::from_utf8_lossy(&eval.stdout).contains("episode 0: return"), "{eval:?}");
     let refused = train(&["--obs-norm", "true"], &dir.join("refused"));
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("pass --demos DIR"), "{refused:?}");

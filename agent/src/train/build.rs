@@ -32,6 +32,18 @@ impl Trainer {
     /// [`Trainer::from_config`] with `encoder` instead of the one `cfg` names (benchmarks time
     /// a fresh embedding where no pretrained one exists).
     pub fn from_config_with(cfg: &RunConfig, env: ZenohEnv, encoder: Option<Encoder>) -> Result<Self, TrainError> {
+        Self::build(cfg, env, encoder, false)
+    }
+
+    /// The trainer of a stored run whose checkpoint will be loaded next ([`Trainer::load_checkpoint`]
+    /// or [`Trainer::load_policy`]): the demonstrations are not read, since the checkpoint holds
+    /// the replay buffer and the state statistics (`agent eval`, `agent diagnose`).
+    pub fn for_checkpoint(cfg: &RunConfig, env: ZenohEnv) -> Result<Self, TrainError> {
+        let cfg = RunConfig { demos: None, ..cfg.clone() };
+        Self::build(&cfg, env, None, true)
+    }
+
+    fn build(cfg: &RunConfig, env: ZenohEnv, encoder: Option<Encoder>, restoring: bool) -> Result<Self, TrainError> {
         let spec = env.spec().clone();
         let (low, high) = spec.action_space.box_bounds().ok_or_else(|| config_err("DDPG needs a box action space"))?;
         let m = low.len();
@@ -88,7 +100,7 @@ impl Trainer {
             bc_weight: cfg.bc_weight,
             ..DdpgConfig::paper(state, m, cfg.critic)
         };
-        if cfg.demos.is_none() && (cfg.obs_norm || cfg.bc_weight != 0.0) {
+        if cfg.demos.is_none() && (cfg.obs_norm || cfg.bc_weight != 0.0) && !restoring {
             return Err(config_err("--obs-norm and --bc-weight learn from the demonstrations: pass --demos DIR"));
         }
         let ddpg = Ddpg::new(ddpg_cfg, seed_for(cfg.seed, "ddpg"), &Device::Cpu)?;

@@ -39,14 +39,12 @@ pub struct DiagnoseArgs {
 /// Prints the diagnosis and the traces.
 pub fn diagnose(d: DiagnoseArgs) -> Result<(), String> {
     let run = RunDir::new(&d.run);
-    let mut a = run.load_config().map_err(|e| e.to_string())?;
-    // The checkpoint's buffer replaces whatever the demonstrations would seed.
-    a.demos = None;
+    let a = run.load_config().map_err(|e| e.to_string())?;
     set_threads(1);
     let dir =
         run.checkpoint().ok_or_else(|| format!("{} has no checkpoint yet; nothing to diagnose", d.run.display()))?;
     let env = ZenohEnv::connect(&d.conn.env, d.conn.config()).map_err(|e| e.to_string())?;
-    let mut trainer = Trainer::from_config(&a, env).map_err(|e| e.to_string())?;
+    let mut trainer = Trainer::for_checkpoint(&a, env).map_err(|e| e.to_string())?;
     trainer.load_checkpoint(&dir).map_err(|e| e.to_string())?;
     let r = trainer.diagnose(d.replay_episodes, d.k).map_err(|e| e.to_string())?;
     println!(

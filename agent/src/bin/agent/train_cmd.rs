@@ -85,13 +85,12 @@ pub fn eval(e: EvalArgs) -> Result<(), String> {
     let mut a = run.load_config().map_err(|err| err.to_string())?;
     // The replay buffer is not used for evaluation; keep the allocation small.
     a.replay = 1;
-    a.demos = None;
     set_threads(1);
     let dir = run.checkpoint().ok_or_else(|| {
         format!("{} has no checkpoint yet; train longer or lower --checkpoint-every", e.run.display())
     })?;
     let env = ZenohEnv::connect(&e.conn.env, e.conn.config()).map_err(|err| err.to_string())?;
-    let mut trainer = Trainer::from_config(&a, env).map_err(|err| err.to_string())?;
+    let mut trainer = Trainer::for_checkpoint(&a, env).map_err(|err| err.to_string())?;
     trainer.load_policy(&dir).map_err(|err| err.to_string())?;
     let (mut total, mut successes) = (0.0, 0);
     for k in 0..e.episodes {
