@@ -23,10 +23,14 @@ def best_window(flags, w=50):
 
 
 def main(paths):
-    print("| run | episodes | best-50 | successes | exits | policy best-50 | policy last 50 | Ψ ratio, last 50 | wall min |")
+    print(
+        "| run | episodes | best-50 | successes | exits | policy best-50 | policy last 50 "
+        "| Ψ ratio, last 50 | wall min |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for p in paths:
-        rows = list(csv.DictReader(open(p)))
+        with open(p) as f:
+            rows = list(csv.DictReader(f))
         ex = [r["explore_success"] == "true" for r in rows]
         ev = [r["eval_success"] == "true" for r in rows]
         exits = sum(r["termination"] == "workspace" for r in rows)
