@@ -68,6 +68,7 @@ pub struct Replay {
     head: usize,
     pushed: u64,
     rng: ChaCha8Rng,
+    truncation_terminal: bool,
 }
 
 impl Replay {
@@ -88,7 +89,15 @@ impl Replay {
             head: 0,
             pushed: 0,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            truncation_terminal: false,
         }
+    }
+
+    /// Whether sampled batches count a truncated transition (the env's time limit) as terminal,
+    /// as the critic's `--time-limit-terminal` asks. A setting of the run, not of the stored
+    /// buffer: off after [`Replay::new`] and [`Replay::load`].
+    pub fn set_truncation_terminal(&mut self, on: bool) {
+        self.truncation_terminal = on;
     }
 
     /// Transitions held.
@@ -200,6 +209,11 @@ impl Replay {
         self.gather(&idx, device)
     }
 
+    /// 1 where the critic does not bootstrap past slot `i`.
+    fn ends(&self, i: usize) -> u8 {
+        self.terminated[i] | (self.truncated[i] & self.truncation_terminal as u8)
+    }
+
     fn gather(&self, idx: &[usize], device: &Device) -> candle_core::Result<Batch> {
         let n = idx.len();
         let (s, m) = (self.state, self.action);
@@ -211,7 +225,7 @@ impl Replay {
             a: Tensor::from_vec(gather(&self.a, m), (n, m), device)?,
             r: Tensor::from_vec(gather(&self.r, 1), (n, 1), device)?,
             z_next: Tensor::from_vec(gather(&self.z_next, s), (n, s), device)?,
-            terminated: Tensor::from_vec(idx.iter().map(|&i| self.terminated[i] as f32).collect(), (n, 1), device)?,
+            terminated: Tensor::from_vec(idx.iter().map(|&i| self.ends(i) as f32).collect(), (n, 1), device)?,
         })
     }
 
@@ -294,6 +308,7 @@ impl Replay {
             head: num("head")?,
             pushed: field("pushed")?.parse().map_err(|e| err(format!("pushed: {e}")))?,
             rng: serde_json::from_str(&field("rng")?).map_err(|e| err(format!("rng: {e}")))?,
+            truncation_terminal: false,
         })
     }
 }
@@ -311,6 +326,23 @@ mod tests {
             terminated: k % 3 == 0,
             truncated: k % 5 == 0,
         }
+    }
+
+    #[test]
+    fn truncations_end_the_bootstrap_only_when_asked() {
+        // k = 0..10: terminated at 0, 3, 6, 9; truncated at 0, 5.
+        let mut r = Replay::new(10, 2, 1, 0);
+        (0..10).for_each(|k| r.push(&t(k)));
+        let idx: Vec<usize> = (0..10).collect();
+        let ends = |r: &Replay| {
+            r.gather(&idx, &Device::Cpu).unwrap().terminated.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+        };
+        let bootstrapped = [1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0];
+        assert_eq!(ends(&r), bootstrapped);
+        r.set_truncation_terminal(true);
+        let mut cut = bootstrapped;
+        cut[5] = 1.0;
+        assert_eq!(ends(&r), cut);
     }
 
     #[test]

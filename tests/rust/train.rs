@@ -76,6 +76,44 @@ fn a_killed_td3_run_resumes_as_an_uninterrupted_one() {
     killed_and_resumed(&["--twin-critic", "true", "--policy-delay", "7", "--target-clip", "-30,30"]);
 }
 
+/// With the time limit as terminal (a setting of the run, not of the stored buffer: the resumed
+/// run must set it again), and the planner's radius around π's plan.
+#[test]
+fn a_killed_run_with_terminal_time_limits_resumes_as_an_uninterrupted_one() {
+    killed_and_resumed(&["--time-limit-terminal", "true"]);
+}
+
+#[test]
+fn terminal_time_limits_change_the_critic_and_a_plan_radius_bounds_the_plan() {
+    let server = Server::start("py_envs/Mock-v0", &unique_key("ends"), &[]);
+    let tmp = std::env::temp_dir().join(format!("rlenv-ends-{}", agent::env::random_hex(6)));
+    let run = |name: &str, flags: &[&str]| {
+        let out = tmp.join(name);
+        let mut cmd = train_cmd(&server, &out, &[&["--episodes", "3"], flags].concat());
+        assert!(cmd.status().unwrap().success(), "{name}");
+        rows_of(&out.join("metrics.csv"))
+    };
+    // The mock's episodes end at its 10-step time limit, so the critic's targets differ from the
+    // first training iteration on, and so does the actor trained on it.
+    let (bootstrapped, ended) = (run("boot", &[]), run("ended", &["--time-limit-terminal", "true"]));
+    assert_eq!(bootstrapped[0].explore_return, ended[0].explore_return, "the same first episode");
+    assert_ne!(bootstrapped[0].eval_return, ended[0].eval_return);
+    // ‖a − π(z)‖₂ ≤ √2 · 0.1 for two action dimensions within 0.1 of π's each; unbounded, the
+    // untrained critic's plan goes much further.
+    let planned = |flags: &[&str]| run(&format!("plan{}", flags.len()), &[&["--explore", "trajopt"], flags].concat());
+    let free = planned(&[]);
+    let near = planned(&["--plan-radius", "0.1"]);
+    assert!(near.iter().all(|r| r.mean_plan_deviation <= 0.1 * 2f64.sqrt() + 1e-6), "{near:?}");
+    assert!(free.iter().any(|r| r.mean_plan_deviation > 0.2), "{free:?}");
+    let refused = train_cmd(&server, &tmp.join("ou"), &["--plan-radius", "0.1"])
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("pass --explore trajopt"), "{refused:?}");
+    std::fs::remove_dir_all(tmp).unwrap();
+}
+
 fn killed_and_resumed(flags: &[&str]) {
     // A TTL far longer than the test: only the dead agent's vanished liveliness token can free the
     // env for the resumed one in time.

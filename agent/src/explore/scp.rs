@@ -118,6 +118,10 @@ pub struct ScpConfig {
     /// The LP aims this far inside the joint box (rad) and the Cartesian box (m), so that a plan
     /// on a boundary stays inside after the actions are rounded to float32 on the wire.
     pub margin: f64,
+    /// Keep every planned action within this ∞-norm distance (normalised units) of the start
+    /// plan, π unrolled through Ψ (not in the paper; off: the action box only). Exploration then
+    /// stays near the data the critic was trained on, as OU's does.
+    pub radius: Option<f64>,
 }
 
 impl Default for ScpConfig {
@@ -131,6 +135,7 @@ impl Default for ScpConfig {
             accept_ratio: 0.1,
             tolerance: 1e-4,
             margin: 1e-6,
+            radius: None,
         }
     }
 }
@@ -169,13 +174,25 @@ impl Scp {
         let start_value = value;
         let mut violation = limits.violation(&plan);
         let (mut evaluations, mut iterations) = (1, 0);
+        // The box each planned action may move in: [−1, 1], narrowed around the start plan, or,
+        // where that plan leaves the boxes, around the first feasible one on its way to standing
+        // still (a radius around an infeasible plan could leave no feasible plan at all).
+        let r = self.cfg.radius.unwrap_or(f64::INFINITY);
+        if r.is_finite() && violation > 0.0 {
+            if let Some(safe) = back_off(&plan, limits).or_else(|| self.recover(limits)) {
+                plan = safe;
+                (value, grad) = f(&plan)?;
+                (violation, evaluations) = (0.0, evaluations + 1);
+            }
+        }
+        let lower: Vec<f64> = plan.iter().map(|&a| (a as f64 - r).max(-1.0)).collect();
+        let upper: Vec<f64> = plan.iter().map(|&a| (a as f64 + r).min(1.0)).collect();
         let mut trust = self.cfg.trust;
         self.solves = 0;
         while iterations < self.cfg.iterations && trust >= self.cfg.trust_min {
             iterations += 1;
-            let Some((step, predicted)) = self.solve(&plan, &grad, limits, trust) else { break };
-            let candidate: Vec<f32> =
-                plan.iter().zip(&step).map(|(&a, &d)| (a as f64 + d).clamp(-1.0, 1.0) as f32).collect();
+            let Some((step, predicted)) = self.solve(&plan, &grad, limits, trust, (&lower, &upper)) else { break };
+            let candidate = shifted(&plan, &step, &lower, &upper);
             let cand_violation = limits.violation(&candidate);
             // Converged: the linear model promises less than `tolerance` relative to |f|.
             if predicted <= self.cfg.tolerance * value.abs().max(1e-3) && violation <= 0.0 {
@@ -215,14 +232,14 @@ impl Scp {
         let mut plan = standing_still(limits, self.n * self.steps);
         let mut violation = limits.violation(&plan);
         let flat = vec![0.0f32; plan.len()];
+        let (lower, upper) = (vec![-1.0; plan.len()], vec![1.0; plan.len()]);
         let mut trust = self.cfg.trust_max;
         for _ in 0..self.cfg.iterations.max(20) {
             if violation <= 0.0 || trust < self.cfg.trust_min {
                 break;
             }
-            let Some((step, _)) = self.solve(&plan, &flat, limits, trust) else { break };
-            let candidate: Vec<f32> =
-                plan.iter().zip(&step).map(|(&a, &d)| (a as f64 + d).clamp(-1.0, 1.0) as f32).collect();
+            let Some((step, _)) = self.solve(&plan, &flat, limits, trust, (&lower, &upper)) else { break };
+            let candidate = shifted(&plan, &step, &lower, &upper);
             let v = limits.violation(&candidate);
             if v < violation {
                 (plan, violation) = (candidate, v);
@@ -234,7 +251,15 @@ impl Scp {
     }
 
     /// One LP: the step in normalised actions and the predicted gain, or `None` if it failed.
-    fn solve(&mut self, plan: &[f32], grad: &[f32], limits: &Limits, trust: f64) -> Option<(Vec<f64>, f64)> {
+    /// `bounds`: the lower and upper limit of every planned action (normalised, within [−1, 1]).
+    fn solve(
+        &mut self,
+        plan: &[f32],
+        grad: &[f32],
+        limits: &Limits,
+        trust: f64,
+        bounds: (&[f64], &[f64]),
+    ) -> Option<(Vec<f64>, f64)> {
         let (n, s) = (self.n, self.steps);
         let targets = limits.targets(plan);
         // Objective: maximise g·Δa with Δa_k = (δq_{k+1} − δq_k) / half.
@@ -263,10 +288,10 @@ impl Scp {
         // δq_{k+1} − δq_k scaled by half.
         for k in 0..s {
             for i in 0..n {
-                let a = plan[k * n + i] as f64;
+                let (j, a) = (k * n + i, plan[k * n + i] as f64);
                 let h = limits.half[i];
-                b.push(h * (1.0 - a).min(trust));
-                b.push(h * (1.0 + a).min(trust));
+                b.push(h * (bounds.1[j] - a).max(0.0).min(trust));
+                b.push(h * (a - bounds.0[j]).max(0.0).min(trust));
             }
         }
         // (2) Joint box on q_k = target_k + δq_k.
@@ -338,6 +363,11 @@ impl Scp {
 }
 
 /// The plan of `len` normalised actions whose env deltas are all 0.
+/// `plan + step`, kept in `[lower, upper]` against the LP's rounding.
+fn shifted(plan: &[f32], step: &[f64], lower: &[f64], upper: &[f64]) -> Vec<f32> {
+    plan.iter().zip(step).enumerate().map(|(j, (&a, &d))| (a as f64 + d).clamp(lower[j], upper[j]) as f32).collect()
+}
+
 fn standing_still(limits: &Limits, len: usize) -> Vec<f32> {
     let n = limits.q0.len();
     (0..len).map(|j| ((-limits.center[j % n] / limits.half[j % n]).clamp(-1.0, 1.0)) as f32).collect()
@@ -456,6 +486,19 @@ mod tests {
     }
 
     #[test]
+    fn a_radius_keeps_the_plan_near_its_start_and_inside_the_box() {
+        // The same linear objective from a start near the bounds: each action moves the radius
+        // (0.25) in its gradient's direction, except where the action box comes first.
+        let g = vec![1.0, -2.0, 0.5, -0.1];
+        let cfg = ScpConfig { radius: Some(0.25), ..ScpConfig::default() };
+        let start = [0.1, 0.3, 0.9, -0.9];
+        let out = Scp::new(2, 2, false, cfg).maximise(&mut linear(g), &start, &Limits::actions_only(2)).unwrap();
+        for (x, want) in out.plan.iter().zip([0.35, 0.05, 1.0, -1.0]) {
+            assert!((x - want).abs() < 1e-5, "plan {:?}", out.plan);
+        }
+    }
+
+    #[test]
     fn a_concave_quadratic_reaches_its_box_constrained_optimum() {
         // max −½ Σ c_i (a_i − t_i)² over [−1, 1]^4; the optimum clips t to the box.
         let (t, c) = ([0.3f32, -0.6, 1.7, -2.0], [1.0f32, 3.0, 0.5, 2.0]);
@@ -468,6 +511,27 @@ mod tests {
         for (x, want) in out.plan.iter().zip([0.3, -0.6, 1.0, -1.0]) {
             assert!((x - want).abs() < 1e-2, "plan {:?}", out.plan);
         }
+    }
+
+    #[test]
+    fn a_radius_around_an_infeasible_start_is_centred_on_a_feasible_plan() {
+        // The joint at 0.9 (limit 1.0, deltas up to 0.1 per step) and a start plan that would
+        // take it to 1.2: the first feasible plan on its way to standing still is 0.25 per step
+        // (joint at 0.975), so the radius 0.1 allows [0.15, 0.35] per step, and pushing up uses
+        // the 0.1 of range left: the actions sum to 1.
+        let limits = Limits {
+            q0: vec![0.9],
+            center: vec![0.0],
+            half: vec![0.1],
+            joint_lower: vec![-1.0],
+            joint_upper: vec![1.0],
+            ee: None,
+        };
+        let cfg = ScpConfig { radius: Some(0.1), ..ScpConfig::default() };
+        let out = Scp::new(1, 3, false, cfg).maximise(&mut linear(vec![1.0; 3]), &[1.0; 3], &limits).unwrap();
+        assert!(out.plan.iter().all(|a| (0.15 - 1e-6..=0.35 + 1e-6).contains(a)), "plan {:?}", out.plan);
+        assert!((out.plan.iter().sum::<f32>() - 1.0).abs() < 1e-4, "plan {:?}", out.plan);
+        assert!(limits.violation(&out.plan) <= 1e-9);
     }
 
     #[test]

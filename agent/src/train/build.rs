@@ -14,7 +14,7 @@ use crate::ddpg::{Ddpg, DdpgConfig};
 use crate::dynamics::{Dynamics, DynamicsConfig};
 use crate::env::record::Recording;
 use crate::env::ZenohEnv;
-use crate::explore::{ExploreConfig, TrajOptConfig};
+use crate::explore::{ExploreConfig, ExploreKind, TrajOptConfig};
 use crate::kinematics::JointBox;
 use crate::pretrain::DemoEpisode;
 use crate::replay::Replay;
@@ -47,7 +47,20 @@ impl Trainer {
         let spec = env.spec().clone();
         let (low, high) = spec.action_space.box_bounds().ok_or_else(|| config_err("DDPG needs a box action space"))?;
         let m = low.len();
-        let trajopt = TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
+        match cfg.plan_radius {
+            Some(r) if r.is_nan() || r <= 0.0 => {
+                return Err(config_err(format!("--plan-radius must be above 0, not {r}")))
+            }
+            Some(_) if cfg.explore != ExploreKind::Trajopt || !cfg.constrained => {
+                return Err(config_err(
+                    "--plan-radius bounds the constrained planner: pass --explore trajopt --constrained true",
+                ))
+            }
+            _ => {}
+        }
+        let mut trajopt =
+            TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
+        trajopt.scp.radius = cfg.plan_radius;
         let explore = ExploreConfig {
             trajopt,
             sigma: cfg.sigma,
@@ -125,7 +138,8 @@ impl Trainer {
             }
             psi.params().copy_from(pre.params())?;
         }
-        let replay = Replay::new(cfg.replay, state, m, seed_for(cfg.seed, "replay"));
+        let mut replay = Replay::new(cfg.replay, state, m, seed_for(cfg.seed, "replay"));
+        replay.set_truncation_terminal(cfg.time_limit_terminal);
         let joint_box = JointBox::from_spec(&spec).map_err(config_err)?;
         let center = low.iter().zip(&high).map(|(l, h)| (l + h) / 2.0).collect();
         let half = low.iter().zip(&high).map(|(l, h)| (h - l) / 2.0).collect();

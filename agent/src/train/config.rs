@@ -91,12 +91,22 @@ pub struct RunConfig {
     /// Demonstration transitions per behaviour-cloning batch (drawn with replacement).
     #[arg(long, default_value_t = 32)]
     pub bc_batch: usize,
+    /// Treat an episode's end at the env's time limit (`truncated`) as terminal in the critic's
+    /// target: no bootstrap past it (not in the paper, which does not say; the time limit is
+    /// part of the task, and without it a V critic rates failures at the limit as high as
+    /// successes when no exit's −1 tells them apart).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub time_limit_terminal: bool,
     /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
     #[arg(long, value_enum, default_value = "q")]
     pub objective: Objective,
     /// Planning horizon H (H+1 planned actions).
     #[arg(long, default_value_t = 3)]
     pub horizon: usize,
+    /// The constrained planner keeps every planned action within this ∞-norm distance of π's
+    /// plan, in normalised action units (not in the paper; off: anywhere in the action box).
+    #[arg(long, value_name = "R")]
+    pub plan_radius: Option<f64>,
     /// Episodes to train in all (a resumed run stops at the same total).
     #[arg(long, default_value_t = 10)]
     pub episodes: u64,

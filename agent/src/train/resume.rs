@@ -100,6 +100,7 @@ impl Trainer {
         let (state, action) = (self.psi.config().state(), self.psi.config().action);
         self.replay =
             Replay::load(&dir.join(REPLAY), state, action).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        self.replay.set_truncation_terminal(self.cfg.time_limit_terminal);
         let path = dir.join(STATE);
         let text = std::fs::read_to_string(&path).map_err(|e| file_err(&path, e))?;
         let st: State = serde_json::from_str(&text).map_err(|e| file_err(&path, e))?;
