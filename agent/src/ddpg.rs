@@ -147,6 +147,23 @@ pub struct Batch {
     pub z_next: Tensor,
     /// 1 where the episode terminated in `z_next` (no bootstrap), else 0 (truncations bootstrap).
     pub terminated: Tensor,
+    /// With n-step returns, what the critic's target is made of instead of `r`, `z_next` and
+    /// `terminated`; `None`: one step.
+    pub n_step: Option<NStep>,
+}
+
+/// The n-step part of a batch: for transition t, the m ≤ n transitions t … t+m−1 of its episode
+/// (m < n where the episode or the buffer ends first).
+#[derive(Debug, Clone)]
+pub struct NStep {
+    /// Σ_{k<m} γ^k r_{t+k} `[B, 1]`.
+    pub ret: Tensor,
+    /// z_{t+m}, the state the target bootstraps from.
+    pub z_boot: Tensor,
+    /// γ^m `[B, 1]`.
+    pub discount: Tensor,
+    /// 1 where the episode terminated in z_{t+m} `[B, 1]`.
+    pub terminated: Tensor,
 }
 
 /// A network with its own parameters.
@@ -333,18 +350,23 @@ impl Ddpg {
     /// The critic's target `r + γ (1 − terminated) · next value`, detached: Q′(z′, π′(z′)), or
     /// V′(Ψ(z′, π′(z′))); with `twin_critic` the smaller of the two targets; clipped with
     /// `target_clip`.
+    /// With n-step returns (`b.n_step`), `Σ γ^k r_{t+k} + γ^m (1 − terminated) · next value`
+    /// at z_{t+m} instead; for the V critic it is still V(z_{t+1}) that regresses on it.
     pub fn bellman_target(&self, b: &Batch, psi: Option<&Dynamics>) -> Result<Tensor> {
-        let not_done = (1.0 - &b.terminated)?;
-        let a_next = self.actor_target.forward_frozen(&self.input(&b.z_next)?)?.tanh()?.detach();
+        let z_boot = b.n_step.as_ref().map_or(&b.z_next, |n| &n.z_boot);
+        let a_next = self.actor_target.forward_frozen(&self.input(z_boot)?)?.tanh()?.detach();
         let x_next = match self.cfg.critic {
-            CriticKind::Q => self.critic_input(&b.z_next, Some(&a_next))?,
-            CriticKind::V => self.critic_input(&need(psi)?.next_state_frozen(&b.z_next, &a_next)?, None)?,
+            CriticKind::Q => self.critic_input(z_boot, Some(&a_next))?,
+            CriticKind::V => self.critic_input(&need(psi)?.next_state_frozen(z_boot, &a_next)?, None)?,
         };
         let mut next_value = self.critic_target.forward_frozen(&x_next)?;
         if let Some((_, target2)) = &self.critic2 {
             next_value = next_value.minimum(&target2.forward_frozen(&x_next)?)?;
         }
-        let mut target = (&b.r + (not_done * next_value)? * self.cfg.gamma)?;
+        let mut target = match &b.n_step {
+            None => (&b.r + ((1.0 - &b.terminated)? * next_value)? * self.cfg.gamma)?,
+            Some(n) => (&n.ret + ((1.0 - &n.terminated)? * next_value)?.mul(&n.discount)?)?,
+        };
         if let Some((low, high)) = self.cfg.target_clip {
             target = target.clamp(low, high)?;
         }

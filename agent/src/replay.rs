@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
 
-use crate::ddpg::Batch;
+use crate::ddpg::{Batch, NStep};
 
 /// One transition; `r` is the reward received on arriving in `z_next`.
 #[derive(Debug, Clone, PartialEq)]
@@ -69,6 +69,7 @@ pub struct Replay {
     pushed: u64,
     rng: ChaCha8Rng,
     truncation_terminal: bool,
+    n_step: Option<(usize, f64)>,
 }
 
 impl Replay {
@@ -90,6 +91,7 @@ impl Replay {
             pushed: 0,
             rng: ChaCha8Rng::seed_from_u64(seed),
             truncation_terminal: false,
+            n_step: None,
         }
     }
 
@@ -209,6 +211,31 @@ impl Replay {
         self.gather(&idx, device)
     }
 
+    /// Whether sampled batches carry n-step returns with discount γ ([`crate::ddpg::NStep`]);
+    /// `n` ≤ 1 turns them off. Like [`Replay::set_truncation_terminal`], a setting of the run.
+    pub fn set_n_step(&mut self, n: usize, gamma: f64) {
+        self.n_step = (n > 1).then_some((n, gamma));
+    }
+
+    /// The n-step return from slot `i`: Σ_{k<m} γ^k r, γ^m and the slot of the m-th transition,
+    /// walking forward through the ring until `n` transitions, the episode's end or the newest
+    /// transition.
+    fn walk(&self, i: usize, n: usize, gamma: f64) -> (f64, f64, usize) {
+        let newest = (self.head + self.capacity - 1) % self.capacity;
+        let (mut ret, mut discount, mut j) = (0.0, 1.0, i);
+        for k in 0..n {
+            if k > 0 {
+                j = (j + 1) % self.capacity;
+            }
+            ret += discount * self.r[j] as f64;
+            discount *= gamma;
+            if self.terminated[j] != 0 || self.truncated[j] != 0 || j == newest {
+                break;
+            }
+        }
+        (ret, discount, j)
+    }
+
     /// 1 where the critic does not bootstrap past slot `i`.
     fn ends(&self, i: usize) -> u8 {
         self.terminated[i] | (self.truncated[i] & self.truncation_terminal as u8)
@@ -217,15 +244,29 @@ impl Replay {
     fn gather(&self, idx: &[usize], device: &Device) -> candle_core::Result<Batch> {
         let n = idx.len();
         let (s, m) = (self.state, self.action);
-        let gather = |src: &[f32], w: usize| {
-            idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].iter().copied()).collect::<Vec<f32>>()
-        };
+        let gather = |src: &[f32], w: usize| gather_rows(src, w, idx);
         Ok(Batch {
             z: Tensor::from_vec(gather(&self.z, s), (n, s), device)?,
             a: Tensor::from_vec(gather(&self.a, m), (n, m), device)?,
             r: Tensor::from_vec(gather(&self.r, 1), (n, 1), device)?,
             z_next: Tensor::from_vec(gather(&self.z_next, s), (n, s), device)?,
             terminated: Tensor::from_vec(idx.iter().map(|&i| self.ends(i) as f32).collect(), (n, 1), device)?,
+            n_step: match self.n_step {
+                None => None,
+                Some((steps, gamma)) => {
+                    let walks: Vec<(f64, f64, usize)> = idx.iter().map(|&i| self.walk(i, steps, gamma)).collect();
+                    let col = |f: &dyn Fn(&(f64, f64, usize)) -> f32| {
+                        Tensor::from_vec(walks.iter().map(f).collect(), (n, 1), device)
+                    };
+                    let last: Vec<usize> = walks.iter().map(|w| w.2).collect();
+                    Some(NStep {
+                        ret: col(&|w| w.0 as f32)?,
+                        z_boot: Tensor::from_vec(gather_rows(&self.z_next, s, &last), (n, s), device)?,
+                        discount: col(&|w| w.1 as f32)?,
+                        terminated: col(&|w| self.ends(w.2) as f32)?,
+                    })
+                }
+            },
         })
     }
 
@@ -309,8 +350,14 @@ impl Replay {
             pushed: field("pushed")?.parse().map_err(|e| err(format!("pushed: {e}")))?,
             rng: serde_json::from_str(&field("rng")?).map_err(|e| err(format!("rng: {e}")))?,
             truncation_terminal: false,
+            n_step: None,
         })
     }
+}
+
+/// Rows `idx` of a row-major matrix of width `w`, in that order.
+fn gather_rows(src: &[f32], w: usize, idx: &[usize]) -> Vec<f32> {
+    idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].iter().copied()).collect()
 }
 
 #[cfg(test)]
@@ -326,6 +373,33 @@ mod tests {
             terminated: k % 3 == 0,
             truncated: k % 5 == 0,
         }
+    }
+
+    #[test]
+    fn n_step_returns_stop_at_episode_ends_and_at_the_newest_transition_across_the_wrap() {
+        // Rewards 1, 2, 4, … for k = 0..7; an episode terminates at k = 2, one is truncated at
+        // k = 4, and one is still running at k = 6, the newest. A ring of 5 holds k = 2..6 in
+        // slots 2, 3, 4, 0, 1.
+        let mut r = Replay::new(5, 2, 1, 0);
+        for k in 0..7 {
+            r.push(&Transition { r: (1 << k) as f32, terminated: k == 2, truncated: k == 4, ..t(k) });
+        }
+        r.set_n_step(3, 0.5);
+        let b = r.gather(&[2, 3, 4, 0, 1], &Device::Cpu).unwrap();
+        let n = b.n_step.expect("n-step on");
+        let col = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        // k = 3: 8 + 0.5 · 16, two steps, bootstrapping from k = 4's z_next; k = 5: 32 + 0.5 · 64.
+        assert_eq!(col(&n.ret), [4.0, 16.0, 16.0, 64.0, 64.0]);
+        assert_eq!(col(&n.discount), [0.5, 0.25, 0.5, 0.25, 0.5]);
+        assert_eq!(col(&n.terminated), [1.0, 0.0, 0.0, 0.0, 0.0]);
+        let boot: Vec<f32> = col(&n.z_boot).chunks(2).map(|z| z[0]).collect();
+        assert_eq!(boot, [3.0, 5.0, 5.0, 7.0, 7.0], "z_next of k = 2, 4, 4, 6, 6");
+        assert_eq!(col(&b.r), [4.0, 8.0, 16.0, 32.0, 64.0], "the one-step reward stays");
+        r.set_truncation_terminal(true);
+        let n = r.gather(&[3], &Device::Cpu).unwrap().n_step.unwrap();
+        assert_eq!(col(&n.terminated), [1.0]);
+        r.set_n_step(1, 0.5);
+        assert!(r.gather(&[3], &Device::Cpu).unwrap().n_step.is_none());
     }
 
     #[test]

@@ -45,6 +45,7 @@ fn batch() -> Batch {
         r: t1(&[1.0, -0.5]),
         z_next: t2(&[[0.2, 0.1], [-0.3, 0.6]]),
         terminated: t1(&[0.0, 1.0]),
+        n_step: None,
     }
 }
 
@@ -423,4 +424,47 @@ fn a_standardised_state_is_what_the_networks_see() {
     let off = small_as(|c| c);
     off.set_state_norm(&[0.1, -0.3], &[0.5, 2.0]).unwrap();
     close(scalar(off.actor_loss(&b.z, None).unwrap()), 0.08136778464375355, 1e-5);
+}
+
+/// The n-step target `ret + γ^m (1 − terminated) · next value(z_boot)`, checked against the
+/// one-step target at z_boot with r = 0 and no termination, which is γ · next value(z_boot); for
+/// Q and for V (through Ψ), whose prediction stays at z_next.
+#[test]
+fn the_n_step_target_sums_the_returns_and_discounts_the_bootstrap_by_gamma_to_the_m() {
+    let z_boot = t2(&[[-0.1, 0.5], [0.4, 0.2]]);
+    for critic in [CriticKind::Q, CriticKind::V] {
+        let (ddpg, psi) = small(critic);
+        let psi = (critic == CriticKind::V).then_some(&psi);
+        let one = Batch { r: t1(&[0.0, 0.0]), z_next: z_boot.clone(), terminated: t1(&[0.0, 0.0]), ..batch() };
+        let next: Vec<f64> = ddpg
+            .bellman_target(&one, psi)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|&y| y as f64 / 0.9)
+            .collect();
+        let n_step = agent::ddpg::NStep {
+            ret: t1(&[0.7, -0.2]),
+            z_boot: z_boot.clone(),
+            discount: t1(&[0.81, 0.729]),
+            terminated: t1(&[0.0, 1.0]),
+        };
+        let b = Batch { n_step: Some(n_step), ..batch() };
+        let y = ddpg.bellman_target(&b, psi).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        close(y[0] as f64, 0.7 + 0.81 * next[0], 1e-6);
+        close(y[1] as f64, -0.2, 1e-7);
+        assert!(next[0].abs() > 1e-3, "{critic:?}: a bootstrap that matters");
+        // The prediction is the one-step batch's: only the target changed.
+        let loss = scalar(ddpg.critic_loss(&b, psi).unwrap());
+        let pred = match critic {
+            CriticKind::Q => ddpg.q(&b.z, &b.a, None).unwrap(),
+            CriticKind::V => ddpg.v(&b.z_next).unwrap(),
+        };
+        let p = pred.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let want = ((p[0] - y[0]).powi(2) + (p[1] - y[1]).powi(2)) as f64 / 2.0;
+        close(loss, want, 1e-6);
+    }
 }

@@ -76,15 +76,15 @@ fn a_killed_td3_run_resumes_as_an_uninterrupted_one() {
     killed_and_resumed(&["--twin-critic", "true", "--policy-delay", "7", "--target-clip", "-30,30"]);
 }
 
-/// With the time limit as terminal (a setting of the run, not of the stored buffer: the resumed
-/// run must set it again), and the planner's radius around π's plan.
+/// With the time limit as terminal and n-step returns (settings of the run, not of the stored
+/// buffer: the resumed run must set them again).
 #[test]
-fn a_killed_run_with_terminal_time_limits_resumes_as_an_uninterrupted_one() {
-    killed_and_resumed(&["--time-limit-terminal", "true"]);
+fn a_killed_run_with_terminal_time_limits_and_n_step_returns_resumes_as_an_uninterrupted_one() {
+    killed_and_resumed(&["--time-limit-terminal", "true", "--n-step", "3"]);
 }
 
 #[test]
-fn terminal_time_limits_change_the_critic_and_a_plan_radius_bounds_the_plan() {
+fn terminal_time_limits_and_n_step_returns_change_the_critic_and_a_radius_bounds_the_plan() {
     let server = Server::start("py_envs/Mock-v0", &unique_key("ends"), &[]);
     let tmp = std::env::temp_dir().join(format!("rlenv-ends-{}", agent::env::random_hex(6)));
     let run = |name: &str, flags: &[&str]| {
@@ -98,6 +98,9 @@ fn terminal_time_limits_change_the_critic_and_a_plan_radius_bounds_the_plan() {
     let (bootstrapped, ended) = (run("boot", &[]), run("ended", &["--time-limit-terminal", "true"]));
     assert_eq!(bootstrapped[0].explore_return, ended[0].explore_return, "the same first episode");
     assert_ne!(bootstrapped[0].eval_return, ended[0].eval_return);
+    let n_step = run("n-step", &["--n-step", "4"]);
+    assert_eq!(bootstrapped[0].explore_return, n_step[0].explore_return);
+    assert_ne!(bootstrapped[0].eval_return, n_step[0].eval_return);
     // ‖a − π(z)‖₂ ≤ √2 · 0.1 for two action dimensions within 0.1 of π's each; unbounded, the
     // untrained critic's plan goes much further.
     let planned = |flags: &[&str]| run(&format!("plan{}", flags.len()), &[&["--explore", "trajopt"], flags].concat());

@@ -140,6 +140,7 @@ impl Trainer {
         }
         let mut replay = Replay::new(cfg.replay, state, m, seed_for(cfg.seed, "replay"));
         replay.set_truncation_terminal(cfg.time_limit_terminal);
+        replay.set_n_step(cfg.n_step as usize, cfg.gamma);
         let joint_box = JointBox::from_spec(&spec).map_err(config_err)?;
         let center = low.iter().zip(&high).map(|(l, h)| (l + h) / 2.0).collect();
         let half = low.iter().zip(&high).map(|(l, h)| (h - l) / 2.0).collect();

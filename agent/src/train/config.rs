@@ -97,6 +97,11 @@ pub struct RunConfig {
     /// successes when no exit's −1 tells them apart).
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub time_limit_terminal: bool,
+    /// n-step returns in the critic's target: the discounted rewards of up to N transitions of
+    /// the episode, then the bootstrap (not in the paper; DDPG from demonstrations on sparse
+    /// insertion rewards uses 10, Vecerik et al. 2017). 1: the paper's one-step target.
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    pub n_step: u64,
     /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
     #[arg(long, value_enum, default_value = "q")]
     pub objective: Objective,

@@ -101,6 +101,7 @@ impl Trainer {
         self.replay =
             Replay::load(&dir.join(REPLAY), state, action).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
         self.replay.set_truncation_terminal(self.cfg.time_limit_terminal);
+        self.replay.set_n_step(self.cfg.n_step as usize, self.cfg.gamma);
         let path = dir.join(STATE);
         let text = std::fs::read_to_string(&path).map_err(|e| file_err(&path, e))?;
         let st: State = serde_json::from_str(&text).map_err(|e| file_err(&path, e))?;
