@@ -229,11 +229,19 @@ impl Replay {
             }
             ret += discount * self.r[j] as f64;
             discount *= gamma;
-            if self.terminated[j] != 0 || self.truncated[j] != 0 || j == newest {
+            if self.terminated[j] != 0 || self.truncated[j] != 0 || j == newest || !self.continues(j) {
                 break;
             }
         }
         (ret, discount, j)
+    }
+
+    /// Whether the transition after slot `j` starts where `j` ended: a recording that ends with
+    /// neither flag must not run into the next episode.
+    fn continues(&self, j: usize) -> bool {
+        let k = (j + 1) % self.capacity;
+        let w = self.state;
+        self.z_next[j * w..(j + 1) * w] == self.z[k * w..(k + 1) * w]
     }
 
     /// 1 where the critic does not bootstrap past slot `i`.
@@ -382,7 +390,8 @@ mod tests {
         // slots 2, 3, 4, 0, 1.
         let mut r = Replay::new(5, 2, 1, 0);
         for k in 0..7 {
-            r.push(&Transition { r: (1 << k) as f32, terminated: k == 2, truncated: k == 4, ..t(k) });
+            let z_next = vec![k as f32 + 1.0, 0.5];
+            r.push(&Transition { r: (1 << k) as f32, z_next, terminated: k == 2, truncated: k == 4, ..t(k) });
         }
         r.set_n_step(3, 0.5);
         let b = r.gather(&[2, 3, 4, 0, 1], &Device::Cpu).unwrap();
@@ -400,6 +409,13 @@ mod tests {
         assert_eq!(col(&n.terminated), [1.0]);
         r.set_n_step(1, 0.5);
         assert!(r.gather(&[3], &Device::Cpu).unwrap().n_step.is_none());
+        // An episode that ends with neither flag (a recording cut short) ends where the next
+        // transition does not start from its last state: t(k)'s z_next is not t(k + 1)'s z.
+        let mut cut = Replay::new(4, 2, 1, 0);
+        (1..3).for_each(|k| cut.push(&Transition { terminated: false, truncated: false, ..t(k) }));
+        cut.set_n_step(3, 0.5);
+        let n = cut.gather(&[0], &Device::Cpu).unwrap().n_step.unwrap();
+        assert_eq!((col(&n.ret), col(&n.discount)), (vec![0.1], vec![0.5]));
     }
 
     #[test]

@@ -177,12 +177,18 @@ impl Scp {
         // The box each planned action may move in: [−1, 1], narrowed around the start plan, or,
         // where that plan leaves the boxes, around the first feasible one on its way to standing
         // still (a radius around an infeasible plan could leave no feasible plan at all).
+        // Where no feasible plan is found (a pose already outside), the radius stays around π's
+        // plan and the fallback below may leave it: getting back in comes first.
         let r = self.cfg.radius.unwrap_or(f64::INFINITY);
+        let mut unrecoverable = false;
         if r.is_finite() && violation > 0.0 {
-            if let Some(safe) = back_off(&plan, limits).or_else(|| self.recover(limits)) {
-                plan = safe;
-                (value, grad) = f(&plan)?;
-                (violation, evaluations) = (0.0, evaluations + 1);
+            match back_off(&plan, limits).or_else(|| self.recover(limits)) {
+                Some(safe) => {
+                    plan = safe;
+                    (value, grad) = f(&plan)?;
+                    (violation, evaluations) = (0.0, evaluations + 1);
+                }
+                None => unrecoverable = true,
             }
         }
         let lower: Vec<f64> = plan.iter().map(|&a| (a as f64 - r).max(-1.0)).collect();
@@ -217,7 +223,9 @@ impl Scp {
             // back off toward standing still, the one plan known to be safe from a safe pose;
             // from a pose already outside (servo error after a target on the boundary), head
             // back in, whatever the objective says.
-            if let Some(safe) = back_off(&plan, limits).or_else(|| self.recover(limits)) {
+            // (`recover` depends on the limits only: no second try once it has failed.)
+            let safe = back_off(&plan, limits).or_else(|| if unrecoverable { None } else { self.recover(limits) });
+            if let Some(safe) = safe {
                 plan = safe;
                 (value, _) = f(&plan)?;
                 evaluations += 1;
