@@ -289,8 +289,13 @@ impl Ddpg {
         }
         let std: Vec<f32> = std.iter().map(|s| s.max(NORM_MIN_STD)).collect();
         let dev = self.state_norm.device();
-        self.state_norm.get("mean").expect("declared").set(&Tensor::from_slice(mean, (1, n), dev)?)?;
-        self.state_norm.get("std").expect("declared").set(&Tensor::from_vec(std, (1, n), dev)?)
+        self.norm("mean").set(&Tensor::from_slice(mean, (1, n), dev)?)?;
+        self.norm("std").set(&Tensor::from_vec(std, (1, n), dev)?)
+    }
+
+    /// `mean` or `std` of the state standardisation (both declared in [`Ddpg::new`]).
+    fn norm(&self, key: &str) -> &candle_core::Var {
+        self.state_norm.get(key).expect("declared in Ddpg::new")
     }
 
     /// The networks' view of a state: standardised with `state_norm`, else itself.
@@ -298,8 +303,7 @@ impl Ddpg {
         if !self.cfg.state_norm {
             return Ok(z.clone());
         }
-        let stat = |k: &str| self.state_norm.get(k).expect("declared").as_tensor().detach();
-        z.broadcast_sub(&stat("mean"))?.broadcast_div(&stat("std"))
+        z.broadcast_sub(&self.norm("mean").as_tensor().detach())?.broadcast_div(&self.norm("std").as_tensor().detach())
     }
 
     /// μ and σ of the state standardisation when `state_norm` is on.
@@ -307,7 +311,7 @@ impl Ddpg {
         if !self.cfg.state_norm {
             return Ok(None);
         }
-        let stat = |k: &str| self.state_norm.get(k).expect("declared").as_tensor().flatten_all()?.to_vec1::<f32>();
+        let stat = |k: &str| self.norm(k).as_tensor().flatten_all()?.to_vec1::<f32>();
         Ok(Some((stat("mean")?, stat("std")?)))
     }
 

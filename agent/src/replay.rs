@@ -194,7 +194,12 @@ impl Replay {
     /// `n` slot indices drawn uniformly with replacement.
     pub fn sample_indices(&mut self, n: usize) -> Vec<usize> {
         assert!(self.len > 0, "sampling an empty replay buffer");
-        (0..n).map(|_| self.rng.random_range(0..self.len)).collect()
+        self.draw(n, self.len)
+    }
+
+    /// `n` indices in `0..count`, uniformly with replacement, from the buffer's random stream.
+    fn draw(&mut self, n: usize, count: usize) -> Vec<usize> {
+        (0..n).map(|_| self.rng.random_range(0..count)).collect()
     }
 
     /// A uniformly sampled batch as tensors.
@@ -207,7 +212,7 @@ impl Replay {
     /// with, while the ring has not wrapped), with the buffer's own random stream.
     pub fn sample_first(&mut self, n: usize, count: usize, device: &Device) -> candle_core::Result<Batch> {
         assert!(count > 0 && count <= self.len, "sampling {count} first slots of {}", self.len);
-        let idx: Vec<usize> = (0..n).map(|_| self.rng.random_range(0..count)).collect();
+        let idx = self.draw(n, count);
         self.gather(&idx, device)
     }
 
