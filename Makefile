@@ -9,9 +9,11 @@ AGENT := target/release/agent
 # iproute2 (the many-hosts test puts router, env and agent in network namespaces), openssl (TLS test certificates).
 APT_PACKAGES := libegl1 libgl1 libgles2 libglvnd0 fonts-dejavu-core iproute2 openssl
 
-.PHONY: demo test setup apt venv build lint test-rust test-python bench clean
+.PHONY: demo test setup apt venv build build-agent lint test-rust test-python bench clean
 
-demo: setup
+# The demo builds only the binary it runs, while it records its demonstrations (scripts/demo.sh);
+# the test binaries are `make test`'s (same profile, so the demo's compiled dependencies are reused).
+demo: apt venv
 	bash scripts/demo.sh
 
 test: setup lint test-rust test-python
@@ -37,6 +39,9 @@ $(VENV)/.installed: pyproject.toml
 build:
 	cargo build $(CARGO_FLAGS) --all-targets
 
+build-agent:
+	cargo build $(CARGO_FLAGS) --bin agent
+
 lint: venv
 	cargo fmt --all --check
 	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
@@ -50,7 +55,7 @@ test-rust: build venv
 test-python: venv build
 	AGENT_BIN=$(AGENT) $(VENV)/bin/pytest -q
 
-bench: setup
+bench: apt venv build-agent
 	$(PY) -m envserver bench step --agent $(AGENT) --markdown
 
 clean:

@@ -19,6 +19,12 @@ DEMOS=runs/demo/demos
 PRE=runs/demo/pretrained
 mkdir -p runs/demo
 
+# The agent is first needed after the demonstrations, which need only Python: build it meanwhile
+# (only the binary the demo runs; `make test` builds the test binaries with the same profile).
+echo "== building the agent in the background (log: runs/demo/build.log)"
+cargo build --release --locked --bin agent >runs/demo/build.log 2>&1 &
+BUILD=$!
+
 if [ ! -f "$DEMOS/summary.json" ]; then
   echo "== 1/3 demonstrations: the scripted demonstrator on the twin, recorded by the env server"
   rm -rf "$DEMOS"
@@ -26,6 +32,13 @@ if [ ! -f "$DEMOS/summary.json" ]; then
 else
   echo "== 1/3 demonstrations: reusing $DEMOS"
 fi
+
+if ! wait "$BUILD"; then
+  tail -n 30 runs/demo/build.log
+  echo "building the agent failed (full log: runs/demo/build.log)" >&2
+  exit 1
+fi
+echo "== agent built"
 
 if [ ! -f "$PRE/meta.json" ]; then
   if [ "${DEMO_PRETRAIN:-0}" = 1 ]; then

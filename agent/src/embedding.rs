@@ -9,9 +9,13 @@
 //! Every norm carries an ε inside the square root (`‖x‖ = sqrt(Σx² + ε)`): the gradient of a
 //! plain norm at 0 is NaN, and identical frames give exactly 0.
 
+mod conv;
+
 use candle_core::{Device, Module, Result, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig, Linear};
+use candle_nn::Linear;
 use rand_chacha::ChaCha8Rng;
+
+pub use conv::{conv2d, conv_transpose2d, Act, Geometry};
 
 use crate::nn::{linear, rng, safe_norm, Params};
 use crate::optim::{Adam, AdamConfig};
@@ -65,10 +69,12 @@ pub struct TcnLoss {
 pub struct Tcn {
     params: Params,
     cfg: EmbeddingConfig,
-    enc: Vec<Conv2d>,
+    /// Each convolution's weight `[Co, Ci, 3, 3]` and bias.
+    enc: Vec<(Tensor, Tensor)>,
     enc_fc: Linear,
     dec_fc: Linear,
-    dec: Vec<ConvTranspose2d>,
+    /// Each transposed convolution's weight `[Ci, Co, 3, 3]` and bias.
+    dec: Vec<(Tensor, Tensor)>,
     opt: Adam,
 }
 
@@ -80,20 +86,16 @@ impl Tcn {
         let mut p = Params::new(device);
         let mut r = rng(seed);
         let c = cfg.channels;
-        let conv_cfg = Conv2dConfig { padding: 1, stride: 2, dilation: 1, groups: 1, cudnn_fwd_algo: None };
         let mut enc = Vec::new();
         for (i, cin) in [3, c, c].into_iter().enumerate() {
-            let (wt, b) = conv_params(&mut p, &format!("enc.conv{i}"), [c, cin, 3, 3], cin * 9, &mut r)?;
-            enc.push(Conv2d::new(wt, Some(b), conv_cfg));
+            enc.push(conv_params(&mut p, &format!("enc.conv{i}"), [c, cin, 3, 3], cin * 9, &mut r)?);
         }
         let flat = c * (h / 8) * (w / 8);
         let enc_fc = linear(&mut p, "enc.fc", flat, cfg.latent, None, &mut r)?;
         let dec_fc = linear(&mut p, "dec.fc", cfg.latent, flat, None, &mut r)?;
-        let tcfg = ConvTranspose2dConfig { padding: 1, output_padding: 1, stride: 2, dilation: 1 };
         let mut dec = Vec::new();
         for (i, cout) in [c, c, 3].into_iter().enumerate() {
-            let (wt, b) = conv_params(&mut p, &format!("dec.deconv{i}"), [c, cout, 3, 3], c * 9, &mut r)?;
-            dec.push(ConvTranspose2d::new(wt, Some(b), tcfg));
+            dec.push(conv_params(&mut p, &format!("dec.deconv{i}"), [c, cout, 3, 3], c * 9, &mut r)?);
         }
         let opt = Adam::new(p.vars(), AdamConfig::lr(cfg.lr));
         Ok(Self { params: p, cfg, enc, enc_fc, dec_fc, dec, opt })
@@ -111,23 +113,26 @@ impl Tcn {
 
     /// E: `[B, 3, H, W]` → `[B, latent]` on the unit sphere.
     pub fn encode(&self, x: &Tensor) -> Result<Tensor> {
-        let mut h = x.clone();
-        for conv in &self.enc {
-            h = conv.forward(&h)?.relu()?;
+        // The convolutions run batch-second ([C, B, H, W]): one matrix product per layer.
+        let mut h = x.permute((1, 0, 2, 3))?;
+        for (w, b) in &self.enc {
+            h = conv2d(&h, w, b, GEOMETRY, Act::Relu)?;
         }
-        let h = self.enc_fc.forward(&h.flatten_from(1)?)?;
+        let h = self.enc_fc.forward(&h.permute((1, 0, 2, 3))?.flatten_from(1)?)?;
         h.broadcast_div(&safe_norm(&h, self.cfg.eps)?)
     }
 
     /// D: `[B, latent]` → `[B, 3, H, W]` in `(0, 1)`.
     pub fn decode(&self, z: &Tensor) -> Result<Tensor> {
         let [h, w] = self.cfg.image;
-        let mut x = self.dec_fc.forward(z)?.relu()?.reshape((z.dim(0)?, self.cfg.channels, h / 8, w / 8))?;
-        for (i, deconv) in self.dec.iter().enumerate() {
-            x = deconv.forward(&x)?;
-            x = if i + 1 < self.dec.len() { x.relu()? } else { candle_nn::ops::sigmoid(&x)? };
+        let x = self.dec_fc.forward(z)?.relu()?.reshape((z.dim(0)?, self.cfg.channels, h / 8, w / 8))?;
+        let mut x = x.permute((1, 0, 2, 3))?.contiguous()?;
+        for (i, (wt, b)) in self.dec.iter().enumerate() {
+            let (_, _, xh, xw) = x.dims4()?;
+            let act = if i + 1 < self.dec.len() { Act::Relu } else { Act::Sigmoid };
+            x = conv_transpose2d(&x, wt, b, GEOMETRY, act, [2 * xh, 2 * xw])?;
         }
-        Ok(x)
+        x.permute((1, 0, 2, 3))
     }
 
     /// Encodes `uint8` HWC frames (see [`preprocess`]) into latents, one `Vec` per frame.
@@ -158,6 +163,9 @@ impl Tcn {
         Ok(loss)
     }
 }
+
+/// Every convolution of E and D: 3×3, stride 2, padding 1 (D's output padding 1 doubles the side).
+const GEOMETRY: Geometry = Geometry { k: 3, stride: 2, pad: 1 };
 
 /// A convolution's weight (Kaiming-uniform bound `1/√fan_in`, as PyTorch's default) and bias.
 fn conv_params(

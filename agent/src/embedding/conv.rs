@@ -1,0 +1,488 @@
+//! The embedding's layers "convolution + activation" and "transposed convolution + activation",
+//! each one candle op with a hand-written backward pass, in the batch-second layout
+//! `[C, N, H, W]`, so that a whole batch is one matrix product and no layer needs a transpose.
+//!
+//! Why not candle's `Conv2d`/`ConvTranspose2d`: on the CPU its transposed convolution (the
+//! decoder, and the backward pass of every convolution) is a direct loop, and composing a layer
+//! from candle's small ops makes its backward pass allocate, zero and add a gradient for every
+//! op. Here a convolution is `W · im2col(x)` and a transposed convolution `col2im(Wᵀ · x)`,
+//! `im2col` and `col2im` being each other's adjoint; the backward pass is three matrix products
+//! and one of the two. The functions are PyTorch's `conv2d`/`conv_transpose2d` with the same
+//! weight layouts (tested against candle's own ops), so saved embeddings stay valid.
+//!
+//! Every product runs on one thread and every sum in a fixed order, so results are bit-identical
+//! whatever the thread count.
+
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Storage, Tensor};
+
+/// A square kernel's geometry: size, stride, padding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Geometry {
+    /// Kernel side.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub pad: usize,
+}
+
+impl Geometry {
+    /// Output side of a convolution over `side` input pixels.
+    pub fn out(&self, side: usize) -> usize {
+        (side + 2 * self.pad - self.k) / self.stride + 1
+    }
+
+    /// The output columns `lo..hi` whose input column `x·s − p + j` lies inside `0..w`.
+    fn inside(&self, j: usize, w: usize, wo: usize) -> (usize, usize) {
+        let lo = self.pad.saturating_sub(j).div_ceil(self.stride);
+        let hi = if w + self.pad > j { ((w - 1 + self.pad - j) / self.stride + 1).min(wo) } else { 0 };
+        (lo, hi.max(lo))
+    }
+}
+
+/// The activation fused after a layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Act {
+    /// max(x, 0).
+    Relu,
+    /// 1 / (1 + e^−x).
+    Sigmoid,
+}
+
+impl Act {
+    fn apply(self, y: &mut [f32]) {
+        match self {
+            Act::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
+            Act::Sigmoid => y.iter_mut().for_each(|v| *v = 1.0 / (1.0 + (-*v).exp())),
+        }
+    }
+
+    /// The gradient before the activation, from its output `y` and the gradient after it.
+    fn back(self, y: &[f32], g: &[f32]) -> Vec<f32> {
+        match self {
+            Act::Relu => y.iter().zip(g).map(|(&y, &g)| if y > 0.0 { g } else { 0.0 }).collect(),
+            Act::Sigmoid => y.iter().zip(g).map(|(&y, &g)| g * y * (1.0 - y)).collect(),
+        }
+    }
+}
+
+/// An image's columns split by phase: plane `φ` holds columns `φ, φ + s, φ + 2s, …` of every
+/// row, `width` = ⌈W / s⌉ entries per row. A strided tap of the kernel then reads (and its adjoint
+/// writes) one contiguous run of a plane instead of every s-th pixel.
+struct Planes {
+    stride: usize,
+    width: usize,
+    rows: usize,
+    data: Vec<f32>,
+}
+
+impl Planes {
+    fn zeros(stride: usize, rows: usize, w: usize) -> Self {
+        let width = w.div_ceil(stride);
+        Self { stride, width, rows, data: vec![0f32; stride * rows * width] }
+    }
+
+    /// The planes of `x`, `rows` rows of `w` pixels.
+    fn split(x: &[f32], stride: usize, rows: usize, w: usize) -> Self {
+        let mut p = Self::zeros(stride, rows, w);
+        let plane = rows * p.width;
+        for (r, row) in x.chunks_exact(w).enumerate() {
+            for (q, group) in row.chunks(stride).enumerate() {
+                for (phase, v) in group.iter().enumerate() {
+                    p.data[phase * plane + r * p.width + q] = *v;
+                }
+            }
+        }
+        p
+    }
+
+    /// The image back (each pixel is in exactly one plane).
+    fn merge(&self, w: usize) -> Vec<f32> {
+        let mut out = vec![0f32; self.rows * w];
+        let plane = self.rows * self.width;
+        for (r, row) in out.chunks_exact_mut(w).enumerate() {
+            for (q, group) in row.chunks_mut(self.stride).enumerate() {
+                for (phase, v) in group.iter_mut().enumerate() {
+                    *v = self.data[phase * plane + r * self.width + q];
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Visits the im2col pairing of `[C, N, H, W]` as runs: `f(dst, src, len)` pairs entries
+/// `dst..dst+len` of the `[C·k², N·Ho·Wo]` matrix (row `c·k² + i·k + j`, column `(n·Ho + y)·Wo +
+/// x`) with entries `src..src+len` of the image's [`Planes`]. Fixed order.
+fn runs(g: Geometry, [c, n, h, w]: [usize; 4], f: &mut dyn FnMut(usize, usize, usize)) {
+    let (ho, wo) = (g.out(h), g.out(w));
+    let (cols, width, rows) = (n * ho * wo, w.div_ceil(g.stride), c * n * h);
+    for ci in 0..c {
+        for i in 0..g.k {
+            for j in 0..g.k {
+                let row = (ci * g.k + i) * g.k + j;
+                let (lo, hi) = g.inside(j, w, wo);
+                if hi == lo {
+                    continue;
+                }
+                // Input column x·s + j − p = (x + shift)·s + phase.
+                let d = j as isize - g.pad as isize;
+                let (phase, shift) = (d.rem_euclid(g.stride as isize) as usize, d.div_euclid(g.stride as isize));
+                let q0 = (lo as isize + shift) as usize;
+                for ni in 0..n {
+                    for y in 0..ho {
+                        let iy = y * g.stride + i;
+                        if iy < g.pad || iy - g.pad >= h {
+                            continue;
+                        }
+                        let r = (ci * n + ni) * h + iy - g.pad;
+                        f(row * cols + (ni * ho + y) * wo + lo, (phase * rows + r) * width + q0, hi - lo);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `[C, N, H, W]` → `[C·k², N·Ho·Wo]` (zeros where the kernel hangs over the border).
+fn im2col(g: Geometry, x: &[f32], dims: [usize; 4]) -> Vec<f32> {
+    let [c, n, h, w] = dims;
+    let planes = Planes::split(x, g.stride, c * n * h, w);
+    let mut out = vec![0f32; c * g.k * g.k * n * g.out(h) * g.out(w)];
+    runs(g, dims, &mut |d, s, len| out[d..d + len].copy_from_slice(&planes.data[s..s + len]));
+    out
+}
+
+/// The adjoint of [`im2col`]: sums every column-matrix entry into its pixel of `[C, N, H, W]`.
+fn col2im(g: Geometry, m: &[f32], dims: [usize; 4]) -> Vec<f32> {
+    let [c, n, h, w] = dims;
+    let mut planes = Planes::zeros(g.stride, c * n * h, w);
+    runs(g, dims, &mut |d, s, len| {
+        for (p, v) in planes.data[s..s + len].iter_mut().zip(&m[d..d + len]) {
+            *p += *v;
+        }
+    });
+    planes.merge(w)
+}
+
+/// A matrix in a slice, with strides (so a transpose is free).
+#[derive(Clone, Copy)]
+struct Mat<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> Mat<'a> {
+    fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert_eq!(data.len(), rows * cols, "a {rows}×{cols} matrix");
+        Self { data, rows, cols, rs: cols, cs: 1 }
+    }
+
+    fn t(self) -> Self {
+        Self { rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs, ..self }
+    }
+}
+
+/// `a · b` into a new row-major matrix, on one thread.
+fn matmul(a: Mat, b: Mat) -> Vec<f32> {
+    assert_eq!(a.cols, b.rows, "inner sizes");
+    let (m, n, k) = (a.rows, b.cols, a.cols);
+    if m * n * k == 0 {
+        return vec![0f32; m * n];
+    }
+    // No zeroing: with `read_dst` false gemm writes every element of dst without reading it.
+    let mut dst = Vec::<f32>::with_capacity(m * n);
+    // SAFETY: `Mat::new` checked that each slice holds rows × cols elements, and the strides
+    // (rs, cs) are those of that row-major block or its transpose, so every index gemm forms
+    // stays inside; dst has room for m × n (row-major), is not aliased, and is fully written
+    // before its length is set.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.spare_capacity_mut().as_mut_ptr().cast::<f32>(),
+            1,
+            n as isize,
+            false,
+            a.data.as_ptr(),
+            a.cs as isize,
+            a.rs as isize,
+            b.data.as_ptr(),
+            b.cs as isize,
+            b.rs as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+        dst.set_len(m * n);
+    }
+    dst
+}
+
+/// Per-channel sums of `[C, rest]`.
+fn channel_sums(g: &[f32], c: usize) -> Vec<f32> {
+    g.chunks_exact(g.len() / c).map(|r| r.iter().sum()).collect()
+}
+
+fn cpu_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else { candle_core::bail!("{what}: only f32 tensors") };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => candle_core::bail!("{what}: the input must be contiguous"),
+    }
+}
+
+/// Runs `f` on a tensor's data (made contiguous first).
+fn with_data<T>(t: &Tensor, f: impl FnOnce(&[f32]) -> T) -> Result<T> {
+    let t = t.contiguous()?;
+    let (s, l) = t.storage_and_layout();
+    let Storage::Cpu(cpu) = &*s else { candle_core::bail!("the embedding's layers run on the CPU") };
+    Ok(f(cpu_f32(cpu, l, "embedding layer")?))
+}
+
+fn tensor(v: Vec<f32>, shape: &[usize], like: &Tensor) -> Result<Tensor> {
+    Tensor::from_vec(v, shape, like.device())
+}
+
+/// `act(conv2d(x, W) + b)` on `x: [C, N, H, W]`, `W: [Co, C, k, k]`, `b: [Co]`.
+struct ConvAct {
+    g: Geometry,
+    act: Act,
+    /// The forward pass's im2col of x, kept for the backward pass (which needs it for ∂W).
+    cols: std::sync::Mutex<Option<Vec<f32>>>,
+}
+
+impl CustomOp3 for ConvAct {
+    fn name(&self) -> &'static str {
+        "conv2d-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+        sb: &CpuStorage,
+        lb: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (c, n, h, w) = lx.shape().dims4()?;
+        let (co, ci, k, _) = lw.shape().dims4()?;
+        if ci != c || k != self.g.k {
+            candle_core::bail!("conv2d: a [{co}, {ci}, {k}, {k}] kernel on {c} channels");
+        }
+        let (x, wt, b) = (cpu_f32(sx, lx, "conv2d")?, cpu_f32(sw, lw, "conv2d")?, cpu_f32(sb, lb, "conv2d")?);
+        let (ho, wo) = (self.g.out(h), self.g.out(w));
+        let cols = im2col(self.g, x, [c, n, h, w]);
+        let kk = c * k * k;
+        let mut y = matmul(Mat::new(wt, co, kk), Mat::new(&cols, kk, n * ho * wo));
+        for (row, bias) in y.chunks_exact_mut(n * ho * wo).zip(b) {
+            row.iter_mut().for_each(|v| *v += bias);
+        }
+        self.act.apply(&mut y);
+        *self.cols.lock().expect("not poisoned") = Some(cols);
+        Ok((CpuStorage::F32(y), Shape::from((co, n, ho, wo))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        y: &Tensor,
+        gy: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (c, n, h, wd) = x.dims4()?;
+        let (co, _, k, _) = w.dims4()?;
+        let (kk, m) = (c * k * k, n * self.g.out(h) * self.g.out(wd));
+        let gpre = with_data(y, |y| with_data(gy, |g| self.act.back(y, g)))??;
+        let cols = match self.cols.lock().expect("not poisoned").take() {
+            Some(cols) => cols,
+            None => with_data(x, |x| im2col(self.g, x, [c, n, h, wd]))?,
+        };
+        let gw = matmul(Mat::new(&gpre, co, m), Mat::new(&cols, kk, m).t());
+        let gb = channel_sums(&gpre, co);
+        // The image itself needs no gradient: skip the largest product of the first layer.
+        let gx = if x.track_op() {
+            let gcols = with_data(w, |w| matmul(Mat::new(w, co, kk).t(), Mat::new(&gpre, co, m)))?;
+            Some(tensor(col2im(self.g, &gcols, [c, n, h, wd]), &[c, n, h, wd], x)?)
+        } else {
+            None
+        };
+        Ok((gx, Some(tensor(gw, w.dims(), w)?), Some(tensor(gb, &[co], w)?)))
+    }
+}
+
+/// `act(conv_transpose2d(x, W) + b)` on `x: [Ci, N, H, W]`, `W: [Ci, Co, k, k]`, `b: [Co]`, into
+/// `out` pixels.
+struct DeconvAct {
+    g: Geometry,
+    act: Act,
+    out: [usize; 2],
+}
+
+impl CustomOp3 for DeconvAct {
+    fn name(&self) -> &'static str {
+        "conv-transpose2d-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+        sb: &CpuStorage,
+        lb: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (ci, n, h, w) = lx.shape().dims4()?;
+        let (wci, co, k, _) = lw.shape().dims4()?;
+        let [oh, ow] = self.out;
+        if wci != ci || k != self.g.k || self.g.out(oh) != h || self.g.out(ow) != w {
+            candle_core::bail!("conv_transpose2d: a [{wci}, {co}, {k}, {k}] kernel from {ci}×{h}×{w} to {oh}×{ow}");
+        }
+        let (x, wt, b) = (cpu_f32(sx, lx, "deconv")?, cpu_f32(sw, lw, "deconv")?, cpu_f32(sb, lb, "deconv")?);
+        let ckk = co * k * k;
+        let cols = matmul(Mat::new(wt, ci, ckk).t(), Mat::new(x, ci, n * h * w));
+        let mut y = col2im(self.g, &cols, [co, n, oh, ow]);
+        for (plane, bias) in y.chunks_exact_mut(n * oh * ow).zip(b) {
+            plane.iter_mut().for_each(|v| *v += bias);
+        }
+        self.act.apply(&mut y);
+        Ok((CpuStorage::F32(y), Shape::from((co, n, oh, ow))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        y: &Tensor,
+        gy: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (ci, n, h, wd) = x.dims4()?;
+        let (_, co, k, _) = w.dims4()?;
+        let (ckk, m) = (co * k * k, n * h * wd);
+        let [oh, ow] = self.out;
+        let gpre = with_data(y, |y| with_data(gy, |g| self.act.back(y, g)))??;
+        let gb = channel_sums(&gpre, co);
+        let gcols = im2col(self.g, &gpre, [co, n, oh, ow]);
+        let gw = with_data(x, |x| matmul(Mat::new(x, ci, m), Mat::new(&gcols, ckk, m).t()))?;
+        let gx = if x.track_op() {
+            let v = with_data(w, |w| matmul(Mat::new(w, ci, ckk), Mat::new(&gcols, ckk, m)))?;
+            Some(tensor(v, &[ci, n, h, wd], x)?)
+        } else {
+            None
+        };
+        Ok((gx, Some(tensor(gw, w.dims(), w)?), Some(tensor(gb, &[co], w)?)))
+    }
+}
+
+/// `act(conv2d(x, weight) + bias)` of `x: [C, N, H, W]` (batch second), `weight: [Co, C, k, k]`,
+/// `bias: [Co]` → `[Co, N, Ho, Wo]`: PyTorch's `conv2d`, then the activation.
+pub fn conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor, g: Geometry, act: Act) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, ConvAct { g, act, cols: Default::default() })
+}
+
+/// `act(conv_transpose2d(x, weight) + bias)` of `x: [Ci, N, H, W]` (batch second), `weight:
+/// [Ci, Co, k, k]` (PyTorch's layout), `bias: [Co]` → `[Co, N, out[0], out[1]]`. The output size
+/// is given because several convolve back to `H × W`; PyTorch's output padding picks one.
+pub fn conv_transpose2d(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    g: Geometry,
+    act: Act,
+    out: [usize; 2],
+) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, DeconvAct { g, act, out })
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor, Var};
+
+    use super::*;
+
+    /// The reference: candle's own convolutions (batch first), then the activation.
+    fn reference(x: &Tensor, w: &Tensor, b: &Tensor, act: Act, deconv: Option<usize>) -> Tensor {
+        let xb = x.permute((1, 0, 2, 3)).unwrap();
+        let y = match deconv {
+            None => xb.conv2d(w, 1, 2, 1, 1).unwrap(),
+            Some(out_pad) => xb.conv_transpose2d(w, 1, out_pad, 2, 1).unwrap(),
+        };
+        let y = y.broadcast_add(&b.reshape((1, b.dim(0).unwrap(), 1, 1)).unwrap()).unwrap();
+        let y = match act {
+            Act::Relu => y.relu().unwrap(),
+            Act::Sigmoid => candle_nn::ops::sigmoid(&y).unwrap(),
+        };
+        y.permute((1, 0, 2, 3)).unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar().unwrap()
+    }
+
+    /// Values and gradients (of Σ y·r, r random) of both implementations agree.
+    fn check(x_shape: [usize; 4], w_shape: [usize; 4], co: usize, act: Act, deconv: Option<usize>) {
+        let dev = Device::Cpu;
+        let x = Var::randn(0f32, 1.0, &x_shape, &dev).unwrap();
+        let w = Var::randn(0f32, 0.5, &w_shape, &dev).unwrap();
+        let b = Var::randn(0f32, 0.5, co, &dev).unwrap();
+        let g = GEOMETRY;
+        let ours = match deconv {
+            None => conv2d(&x, &w, &b, g, act).unwrap(),
+            Some(out_pad) => {
+                let out = [2 * x_shape[2] - 1 + out_pad, 2 * x_shape[3] - 1 + out_pad];
+                conv_transpose2d(&x, &w, &b, g, act, out).unwrap()
+            }
+        };
+        let theirs = reference(&x, &w, &b, act, deconv);
+        assert_eq!(ours.dims(), theirs.dims());
+        assert!(max_diff(&ours, &theirs) < 1e-5, "values differ by {}", max_diff(&ours, &theirs));
+        let r = Tensor::randn(0f32, 1.0, ours.dims(), &dev).unwrap();
+        let go = (&ours * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let gt = (&theirs * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        for (name, v) in [("x", &x), ("w", &w), ("b", &b)] {
+            let (a, b) = (go.get(v.as_tensor()).unwrap(), gt.get(v.as_tensor()).unwrap());
+            let scale = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+            assert!(max_diff(a, b) < 1e-4 * scale.max(1.0), "∂{name} differs by {}", max_diff(a, b));
+        }
+    }
+
+    const GEOMETRY: Geometry = Geometry { k: 3, stride: 2, pad: 1 };
+
+    #[test]
+    fn the_convolution_and_its_gradients_match_candles_conv2d() {
+        check([3, 2, 8, 6], [4, 3, 3, 3], 4, Act::Relu, None);
+        check([2, 3, 7, 9], [5, 2, 3, 3], 5, Act::Sigmoid, None); // odd sides: a partial last tap
+    }
+
+    #[test]
+    fn the_transposed_convolution_and_its_gradients_match_candles() {
+        check([4, 2, 4, 3], [4, 3, 3, 3], 3, Act::Sigmoid, Some(1));
+        check([3, 2, 5, 4], [3, 2, 3, 3], 2, Act::Relu, Some(0));
+    }
+
+    #[test]
+    fn im2col_and_col2im_are_adjoint() {
+        // ⟨im2col(x), m⟩ = ⟨x, col2im(m)⟩ for all x, m: what makes each the other's backward.
+        let dims = [2, 3, 7, 6];
+        let g = Geometry { k: 3, stride: 2, pad: 1 };
+        let x: Vec<f32> = (0..dims.iter().product()).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+        let rows = dims[0] * 9;
+        let cols = dims[1] * g.out(dims[2]) * g.out(dims[3]);
+        let m: Vec<f32> = (0..rows * cols).map(|i| ((i * 13) % 7) as f32 - 3.0).collect();
+        let lhs: f32 = im2col(g, &x, dims).iter().zip(&m).map(|(a, b)| a * b).sum();
+        let rhs: f32 = x.iter().zip(col2im(g, &m, dims)).map(|(a, b)| a * b).sum();
+        assert_eq!(lhs, rhs);
+        assert_ne!(lhs, 0.0);
+    }
+}
