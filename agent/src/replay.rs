@@ -312,7 +312,8 @@ impl Replay {
             ("rng".to_owned(), serde_json::to_string(&self.rng).map_err(|e| err(e.to_string()))?),
         ]);
         let tmp = path.with_extension("tmp");
-        safetensors::serialize_to_file(views, Some(meta), &tmp).map_err(|e| err(e.to_string()))?;
+        let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| err(e.to_string()))?;
+        std::fs::write(&tmp, sorted_metadata(bytes).map_err(err)?).map_err(|e| err(e.to_string()))?;
         std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
     }
 
@@ -371,6 +372,29 @@ impl Replay {
 /// Rows `idx` of a row-major matrix of width `w`, in that order.
 fn gather_rows(src: &[f32], w: usize, idx: &[usize]) -> Vec<f32> {
     idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].iter().copied()).collect()
+}
+
+/// safetensors writes its metadata map in `HashMap` order, which changes from process to process;
+/// the same buffer must give the same bytes, so the header is rewritten with the metadata sorted.
+fn sorted_metadata(bytes: Vec<u8>) -> Result<Vec<u8>, String> {
+    let bad = || "safetensors wrote a malformed header".to_owned();
+    let n = u64::from_le_bytes(bytes.get(..8).ok_or_else(bad)?.try_into().map_err(|_| bad())?) as usize;
+    let header = bytes.get(8..8 + n).ok_or_else(bad)?;
+    let mut json: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(header).map_err(|e| e.to_string())?;
+    if let Some(serde_json::Value::Object(meta)) = json.get_mut("__metadata__") {
+        let mut entries: Vec<_> = std::mem::take(meta).into_iter().collect();
+        entries.sort_by(|a, b| a.0.cmp(&b.0));
+        meta.extend(entries);
+    }
+    let mut text = serde_json::to_vec(&json).map_err(|e| e.to_string())?;
+    // The data section stays 8-byte aligned, as the format asks: pad the header with spaces.
+    text.resize(text.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - n);
+    out.extend((text.len() as u64).to_le_bytes());
+    out.extend(text);
+    out.extend(&bytes[8 + n..]);
+    Ok(out)
 }
 
 #[cfg(test)]
