@@ -10,6 +10,7 @@
 //! plain norm at 0 is NaN, and identical frames give exactly 0.
 
 mod conv;
+mod im2col;
 
 use candle_core::{Device, Module, Result, Tensor};
 use candle_nn::Linear;

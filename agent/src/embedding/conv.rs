@@ -15,30 +15,8 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Storage, Tensor};
 
-/// A square kernel's geometry: size, stride, padding.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Geometry {
-    /// Kernel side.
-    pub k: usize,
-    /// Stride.
-    pub stride: usize,
-    /// Zero padding on every side.
-    pub pad: usize,
-}
-
-impl Geometry {
-    /// Output side of a convolution over `side` input pixels.
-    pub fn out(&self, side: usize) -> usize {
-        (side + 2 * self.pad - self.k) / self.stride + 1
-    }
-
-    /// The output columns `lo..hi` whose input column `x·s − p + j` lies inside `0..w`.
-    fn inside(&self, j: usize, w: usize, wo: usize) -> (usize, usize) {
-        let lo = self.pad.saturating_sub(j).div_ceil(self.stride);
-        let hi = if w + self.pad > j { ((w - 1 + self.pad - j) / self.stride + 1).min(wo) } else { 0 };
-        (lo, hi.max(lo))
-    }
-}
+pub use super::im2col::Geometry;
+use super::im2col::{col2im, im2col, matmul, matmul_into, matmul_long, Mat, Scratch};
 
 /// The activation fused after a layer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -58,172 +36,15 @@ impl Act {
     }
 
     /// The gradient before the activation, from its output `y` and the gradient after it.
-    fn back(self, y: &[f32], g: &[f32]) -> Vec<f32> {
+    fn back(self, y: &[f32], g: &[f32]) -> Scratch {
+        let mut out = Scratch::new(y.len());
+        let it = out.iter_mut().zip(y.iter().zip(g));
         match self {
-            Act::Relu => y.iter().zip(g).map(|(&y, &g)| if y > 0.0 { g } else { 0.0 }).collect(),
-            Act::Sigmoid => y.iter().zip(g).map(|(&y, &g)| g * y * (1.0 - y)).collect(),
-        }
-    }
-}
-
-/// An image's columns split by phase: plane `φ` holds columns `φ, φ + s, φ + 2s, …` of every
-/// row, `width` = ⌈W / s⌉ entries per row. A strided tap of the kernel then reads (and its adjoint
-/// writes) one contiguous run of a plane instead of every s-th pixel.
-struct Planes {
-    stride: usize,
-    width: usize,
-    rows: usize,
-    data: Vec<f32>,
-}
-
-impl Planes {
-    fn zeros(stride: usize, rows: usize, w: usize) -> Self {
-        let width = w.div_ceil(stride);
-        Self { stride, width, rows, data: vec![0f32; stride * rows * width] }
-    }
-
-    /// The planes of `x`, `rows` rows of `w` pixels.
-    fn split(x: &[f32], stride: usize, rows: usize, w: usize) -> Self {
-        let mut p = Self::zeros(stride, rows, w);
-        let plane = rows * p.width;
-        for (r, row) in x.chunks_exact(w).enumerate() {
-            for (q, group) in row.chunks(stride).enumerate() {
-                for (phase, v) in group.iter().enumerate() {
-                    p.data[phase * plane + r * p.width + q] = *v;
-                }
-            }
-        }
-        p
-    }
-
-    /// The image back (each pixel is in exactly one plane).
-    fn merge(&self, w: usize) -> Vec<f32> {
-        let mut out = vec![0f32; self.rows * w];
-        let plane = self.rows * self.width;
-        for (r, row) in out.chunks_exact_mut(w).enumerate() {
-            for (q, group) in row.chunks_mut(self.stride).enumerate() {
-                for (phase, v) in group.iter_mut().enumerate() {
-                    *v = self.data[phase * plane + r * self.width + q];
-                }
-            }
+            Act::Relu => it.for_each(|(o, (&y, &g))| *o = if y > 0.0 { g } else { 0.0 }),
+            Act::Sigmoid => it.for_each(|(o, (&y, &g))| *o = g * y * (1.0 - y)),
         }
         out
     }
-}
-
-/// Visits the im2col pairing of `[C, N, H, W]` as runs: `f(dst, src, len)` pairs entries
-/// `dst..dst+len` of the `[C·k², N·Ho·Wo]` matrix (row `c·k² + i·k + j`, column `(n·Ho + y)·Wo +
-/// x`) with entries `src..src+len` of the image's [`Planes`]. Fixed order.
-fn runs(g: Geometry, [c, n, h, w]: [usize; 4], f: &mut dyn FnMut(usize, usize, usize)) {
-    let (ho, wo) = (g.out(h), g.out(w));
-    let (cols, width, rows) = (n * ho * wo, w.div_ceil(g.stride), c * n * h);
-    for ci in 0..c {
-        for i in 0..g.k {
-            for j in 0..g.k {
-                let row = (ci * g.k + i) * g.k + j;
-                let (lo, hi) = g.inside(j, w, wo);
-                if hi == lo {
-                    continue;
-                }
-                // Input column x·s + j − p = (x + shift)·s + phase.
-                let d = j as isize - g.pad as isize;
-                let (phase, shift) = (d.rem_euclid(g.stride as isize) as usize, d.div_euclid(g.stride as isize));
-                let q0 = (lo as isize + shift) as usize;
-                for ni in 0..n {
-                    for y in 0..ho {
-                        let iy = y * g.stride + i;
-                        if iy < g.pad || iy - g.pad >= h {
-                            continue;
-                        }
-                        let r = (ci * n + ni) * h + iy - g.pad;
-                        f(row * cols + (ni * ho + y) * wo + lo, (phase * rows + r) * width + q0, hi - lo);
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// `[C, N, H, W]` → `[C·k², N·Ho·Wo]` (zeros where the kernel hangs over the border).
-fn im2col(g: Geometry, x: &[f32], dims: [usize; 4]) -> Vec<f32> {
-    let [c, n, h, w] = dims;
-    let planes = Planes::split(x, g.stride, c * n * h, w);
-    let mut out = vec![0f32; c * g.k * g.k * n * g.out(h) * g.out(w)];
-    runs(g, dims, &mut |d, s, len| out[d..d + len].copy_from_slice(&planes.data[s..s + len]));
-    out
-}
-
-/// The adjoint of [`im2col`]: sums every column-matrix entry into its pixel of `[C, N, H, W]`.
-fn col2im(g: Geometry, m: &[f32], dims: [usize; 4]) -> Vec<f32> {
-    let [c, n, h, w] = dims;
-    let mut planes = Planes::zeros(g.stride, c * n * h, w);
-    runs(g, dims, &mut |d, s, len| {
-        for (p, v) in planes.data[s..s + len].iter_mut().zip(&m[d..d + len]) {
-            *p += *v;
-        }
-    });
-    planes.merge(w)
-}
-
-/// A matrix in a slice, with strides (so a transpose is free).
-#[derive(Clone, Copy)]
-struct Mat<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    rs: usize,
-    cs: usize,
-}
-
-impl<'a> Mat<'a> {
-    fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        assert_eq!(data.len(), rows * cols, "a {rows}×{cols} matrix");
-        Self { data, rows, cols, rs: cols, cs: 1 }
-    }
-
-    fn t(self) -> Self {
-        Self { rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs, ..self }
-    }
-}
-
-/// `a · b` into a new row-major matrix, on one thread.
-fn matmul(a: Mat, b: Mat) -> Vec<f32> {
-    assert_eq!(a.cols, b.rows, "inner sizes");
-    let (m, n, k) = (a.rows, b.cols, a.cols);
-    if m * n * k == 0 {
-        return vec![0f32; m * n];
-    }
-    // No zeroing: with `read_dst` false gemm writes every element of dst without reading it.
-    let mut dst = Vec::<f32>::with_capacity(m * n);
-    // SAFETY: `Mat::new` checked that each slice holds rows × cols elements, and the strides
-    // (rs, cs) are those of that row-major block or its transpose, so every index gemm forms
-    // stays inside; dst has room for m × n (row-major), is not aliased, and is fully written
-    // before its length is set.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.spare_capacity_mut().as_mut_ptr().cast::<f32>(),
-            1,
-            n as isize,
-            false,
-            a.data.as_ptr(),
-            a.cs as isize,
-            a.rs as isize,
-            b.data.as_ptr(),
-            b.cs as isize,
-            b.rs as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-        dst.set_len(m * n);
-    }
-    dst
 }
 
 /// Per-channel sums of `[C, rest]`.
@@ -256,7 +77,7 @@ struct ConvAct {
     g: Geometry,
     act: Act,
     /// The forward pass's im2col of x, kept for the backward pass (which needs it for ∂W).
-    cols: std::sync::Mutex<Option<Vec<f32>>>,
+    cols: std::sync::Mutex<Option<Scratch>>,
 }
 
 impl CustomOp3 for ConvAct {
@@ -307,7 +128,7 @@ impl CustomOp3 for ConvAct {
             Some(cols) => cols,
             None => with_data(x, |x| im2col(self.g, x, [c, n, h, wd]))?,
         };
-        let gw = matmul(Mat::new(&gpre, co, m), Mat::new(&cols, kk, m).t());
+        let gw = matmul_long(Mat::new(&gpre, co, m), Mat::new(&cols, kk, m).t());
         let gb = channel_sums(&gpre, co);
         // The image itself needs no gradient: skip the largest product of the first layer.
         let gx = if x.track_op() {
@@ -350,7 +171,8 @@ impl CustomOp3 for DeconvAct {
         }
         let (x, wt, b) = (cpu_f32(sx, lx, "deconv")?, cpu_f32(sw, lw, "deconv")?, cpu_f32(sb, lb, "deconv")?);
         let ckk = co * k * k;
-        let cols = matmul(Mat::new(wt, ci, ckk).t(), Mat::new(x, ci, n * h * w));
+        let mut cols = Scratch::new(ckk * n * h * w);
+        matmul_into(&mut cols, Mat::new(wt, ci, ckk).t(), Mat::new(x, ci, n * h * w));
         let mut y = col2im(self.g, &cols, [co, n, oh, ow]);
         for (plane, bias) in y.chunks_exact_mut(n * oh * ow).zip(b) {
             plane.iter_mut().for_each(|v| *v += bias);
@@ -374,7 +196,7 @@ impl CustomOp3 for DeconvAct {
         let gpre = with_data(y, |y| with_data(gy, |g| self.act.back(y, g)))??;
         let gb = channel_sums(&gpre, co);
         let gcols = im2col(self.g, &gpre, [co, n, oh, ow]);
-        let gw = with_data(x, |x| matmul(Mat::new(x, ci, m), Mat::new(&gcols, ckk, m).t()))?;
+        let gw = with_data(x, |x| matmul_long(Mat::new(x, ci, m), Mat::new(&gcols, ckk, m).t()))?;
         let gx = if x.track_op() {
             let v = with_data(w, |w| matmul(Mat::new(w, ci, ckk), Mat::new(&gcols, ckk, m)))?;
             Some(tensor(v, &[ci, n, h, wd], x)?)
@@ -469,20 +291,5 @@ mod tests {
     fn the_transposed_convolution_and_its_gradients_match_candles() {
         check([4, 2, 4, 3], [4, 3, 3, 3], 3, Act::Sigmoid, Some(1));
         check([3, 2, 5, 4], [3, 2, 3, 3], 2, Act::Relu, Some(0));
-    }
-
-    #[test]
-    fn im2col_and_col2im_are_adjoint() {
-        // ⟨im2col(x), m⟩ = ⟨x, col2im(m)⟩ for all x, m: what makes each the other's backward.
-        let dims = [2, 3, 7, 6];
-        let g = Geometry { k: 3, stride: 2, pad: 1 };
-        let x: Vec<f32> = (0..dims.iter().product()).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
-        let rows = dims[0] * 9;
-        let cols = dims[1] * g.out(dims[2]) * g.out(dims[3]);
-        let m: Vec<f32> = (0..rows * cols).map(|i| ((i * 13) % 7) as f32 - 3.0).collect();
-        let lhs: f32 = im2col(g, &x, dims).iter().zip(&m).map(|(a, b)| a * b).sum();
-        let rhs: f32 = x.iter().zip(col2im(g, &m, dims)).map(|(a, b)| a * b).sum();
-        assert_eq!(lhs, rhs);
-        assert_ne!(lhs, 0.0);
     }
 }
