@@ -1,5 +1,6 @@
-//! `agent bench plan`: one planning call (Algorithm 1's initial plan + 20 iterations) at the
-//! paper's network sizes for several horizons, unconstrained (L-BFGS) and constrained (SCP),
+//! `agent bench plan`: one planning call (Algorithm 1's initial plan + up to 20 iterations) at
+//! the paper's network sizes for several horizons, unconstrained (L-BFGS) and constrained (SCP,
+//! with and without the curvature model), from eight contexts,
 //! beside `torch.optim.LBFGS` over the same weights (`scripts/bench_plan_torch.py`, run in the
 //! same process tree).
 
@@ -17,7 +18,7 @@ use crate::explore::{Nets, StepContext, TrajOpt, TrajOptConfig};
 /// The paper's mean start pose of the Baxter task, where constrained planning is timed.
 pub const MEAN_POSE: [f64; 6] = [0.48, -1.23, -0.15, 1.42, 0.025, 1.35];
 
-/// One horizon's timings, ms per planning call.
+/// One horizon's timings (ms per planning call) and objective values, means over the contexts.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct PlanRow {
     /// Horizon H.
@@ -26,10 +27,17 @@ pub struct PlanRow {
     pub candle_ms: f64,
     /// The fast path + projected L-BFGS.
     pub unconstrained_ms: f64,
-    /// The fast path + SCP (Clarabel), with the env's boxes when a spec was given.
+    /// The fast path + SCP with the curvature model (the default), with the env's boxes when a
+    /// spec was given.
     pub constrained_ms: f64,
-    /// LP solves per constrained call.
+    /// Solves per constrained call.
     pub lp_per_call: f64,
+    /// The fast path + SCP of a linear model (every iteration an LP, always all 20).
+    pub linear_ms: f64,
+    /// Objective values reached: unconstrained, constrained, constrained with the linear model.
+    pub values: [f64; 3],
+    /// Contexts whose constrained plan leaves the boxes somewhere (both models together).
+    pub outside: usize,
     /// PyTorch L-BFGS, 20 iterations.
     pub torch_ms: Option<f64>,
 }
@@ -41,22 +49,44 @@ pub fn networks() -> Result<(Ddpg, Dynamics)> {
     Ok((ddpg, psi))
 }
 
-fn time_calls(explorer: &mut TrajOpt, nets: Nets, ctx: &StepContext, calls: usize) -> Result<f64> {
-    explorer.plan(nets, ctx)?;
-    let t0 = Instant::now();
-    for _ in 0..calls {
-        explorer.plan(nets, ctx)?;
+/// The contexts planned from: the paper's mean start pose and seven poses around it (each joint
+/// moved up to ±0.15 rad), each with its own latent. Seeded, so every run plans the same.
+fn contexts() -> Vec<(Vec<f32>, Vec<f64>)> {
+    use rand::Rng;
+    let mut r = crate::nn::rng(11);
+    (0..8)
+        .map(|k| {
+            let z: Vec<f32> = (0..20).map(|i| -0.5 + i as f32 / 19.0 + r.random_range(-0.3..0.3)).collect();
+            let q = MEAN_POSE.iter().map(|&q| if k == 0 { q } else { q + r.random_range(-0.15..0.15) }).collect();
+            (z, q)
+        })
+        .collect()
+}
+
+/// Mean ms per call over `calls` calls from each context, mean final objective, and how many
+/// contexts' plans have a point outside the boxes.
+fn time_calls(explorer: &mut TrajOpt, nets: Nets, calls: usize) -> Result<(f64, f64, usize)> {
+    let contexts = contexts();
+    let (mut ms, mut value, mut outside) = (0.0, 0.0, 0);
+    for (z, q) in &contexts {
+        let ctx = StepContext { z, joints: Some(q) };
+        let out = explorer.plan(nets, &ctx)?;
+        value += out.value / contexts.len() as f64;
+        let limits = explorer.limits(Some(q));
+        outside += usize::from(limits.violation(&out.plan) > 0.0);
+        let t0 = Instant::now();
+        for _ in 0..calls {
+            explorer.plan(nets, &ctx)?;
+        }
+        ms += t0.elapsed().as_secs_f64() * 1e3 / (calls * contexts.len()) as f64;
     }
-    Ok(t0.elapsed().as_secs_f64() * 1e3 / calls as f64)
+    Ok((ms, value, outside))
 }
 
 /// Times the candle planners; `spec` supplies the constraints (else the action box only).
 pub fn candle_rows(spec: &EnvSpec, horizons: &[usize], calls: usize) -> Result<Vec<PlanRow>> {
     let (ddpg, psi) = networks()?;
     let nets = Nets { ddpg: &ddpg, psi: &psi };
-    let z: Vec<f32> = (0..20).map(|i| -0.5 + i as f32 / 19.0).collect();
-    let joints = MEAN_POSE.to_vec();
-    let ctx = StepContext { z: &z, joints: Some(&joints) };
     let mut rows = Vec::new();
     for &h in horizons {
         let fail = |e: crate::explore::trajopt::TrajOptError| candle_core::Error::Msg(e.to_string());
@@ -64,11 +94,25 @@ pub fn candle_rows(spec: &EnvSpec, horizons: &[usize], calls: usize) -> Result<V
             TrajOpt::new(spec, TrajOptConfig { fast: false, ..TrajOptConfig::paper(h, false) }).map_err(fail)?;
         let mut free = TrajOpt::new(spec, TrajOptConfig::paper(h, false)).map_err(fail)?;
         let mut boxed = TrajOpt::new(spec, TrajOptConfig::paper(h, true)).map_err(fail)?;
-        let candle_ms = time_calls(&mut reference, nets, &ctx, calls)?;
-        let unconstrained_ms = time_calls(&mut free, nets, &ctx, calls)?;
-        let constrained_ms = time_calls(&mut boxed, nets, &ctx, calls)?;
+        let mut lp_cfg = TrajOptConfig::paper(h, true);
+        lp_cfg.scp.curvature = false;
+        let mut linear = TrajOpt::new(spec, lp_cfg).map_err(fail)?;
+        let (candle_ms, _, _) = time_calls(&mut reference, nets, calls)?;
+        let (unconstrained_ms, free_value, _) = time_calls(&mut free, nets, calls)?;
+        let (constrained_ms, boxed_value, boxed_out) = time_calls(&mut boxed, nets, calls)?;
         let lp_per_call = boxed.last_solves() as f64;
-        rows.push(PlanRow { horizon: h, candle_ms, unconstrained_ms, constrained_ms, lp_per_call, torch_ms: None });
+        let (linear_ms, linear_value, linear_out) = time_calls(&mut linear, nets, calls)?;
+        rows.push(PlanRow {
+            horizon: h,
+            candle_ms,
+            unconstrained_ms,
+            constrained_ms,
+            lp_per_call,
+            linear_ms,
+            values: [free_value, boxed_value, linear_value],
+            outside: boxed_out + linear_out,
+            torch_ms: None,
+        });
     }
     Ok(rows)
 }
@@ -126,15 +170,36 @@ pub fn box_only_spec(n: usize) -> EnvSpec {
 /// The table `agent bench plan` prints.
 pub fn table(rows: &[PlanRow]) -> String {
     let mut out = format!(
-        "{:>3} {:>14} {:>16} {:>14} {:>12} {:>9} {:>11}\n",
-        "H", "pytorch LBFGS", "candle L-BFGS", "fast L-BFGS", "fast SCP", "LPs/call", "torch/fast"
+        "{:>3} {:>13} {:>13} {:>11} {:>10} {:>6} {:>10} {:>9} {:>10} {:>22} {:>7}\n",
+        "H",
+        "pytorch",
+        "candle",
+        "fast",
+        "SCP",
+        "solves",
+        "SCP LP",
+        "SCP/fast",
+        "torch/fast",
+        "value free/SCP/SCP LP",
+        "outside"
     );
     for r in rows {
         let torch = r.torch_ms.map_or("-".to_owned(), |t| format!("{t:.2} ms"));
         let ratio = r.torch_ms.map_or("-".to_owned(), |t| format!("{:.1}", t / r.unconstrained_ms));
+        let [vf, vc, vl] = r.values;
         out += &format!(
-            "{:>3} {:>14} {:>13.2} ms {:>11.2} ms {:>9.2} ms {:>9.1} {:>11}\n",
-            r.horizon, torch, r.candle_ms, r.unconstrained_ms, r.constrained_ms, r.lp_per_call, ratio
+            "{:>3} {:>13} {:>10.2} ms {:>8.2} ms {:>7.2} ms {:>6.1} {:>7.2} ms {:>9.2} {:>10} {:>22} {:>7}\n",
+            r.horizon,
+            torch,
+            r.candle_ms,
+            r.unconstrained_ms,
+            r.constrained_ms,
+            r.lp_per_call,
+            r.linear_ms,
+            r.constrained_ms / r.unconstrained_ms,
+            ratio,
+            format!("{vf:.4}/{vc:.4}/{vl:.4}"),
+            r.outside
         );
     }
     out

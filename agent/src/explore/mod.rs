@@ -4,6 +4,7 @@ pub mod ascent;
 pub mod noise;
 pub mod objective;
 pub mod scp;
+mod scp_model;
 pub mod trajopt;
 
 pub use noise::{Gaussian, Noise, OrnsteinUhlenbeck, OU_DT};

@@ -1,9 +1,10 @@
 //! The constrained planner (our step past the paper's unconstrained L-BFGS): sequential convex
 //! programming with Clarabel, as DESIGN.md fixes it.
 //!
-//! ReLU networks give no useful curvature, so each iteration solves an LP: the objective
-//! linearised at the current plan, an ∞-norm trust region Δ on the actions (adapted on the ratio
-//! of true to predicted gain), the action box, and, where the env integrates actions into joints,
+//! Each iteration solves a QP (an LP with `curvature` off): the objective linearised at the
+//! current plan with a scalar curvature σ measured along the last step (the networks' ReLUs give
+//! no useful Hessian), an ∞-norm trust region Δ on the actions (adapted on the ratio of true to
+//! predicted gain), the action box, and, where the env integrates actions into joints,
 //! the joint box and the Cartesian box of every planned point. The variables are the joint targets
 //! q_{t+1} … q_{t+H+1} (as offsets from the current plan's), so joint limits are bounds, action
 //! limits are differences of neighbours, and each Cartesian row touches one q_k only (a
@@ -20,6 +21,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
 
 use super::ascent::{Outcome, ValueGrad};
+use super::scp_model::{curvature, curvature_pattern, curvature_values, fill_jacobians, model_gain, pattern};
 
 /// Forward kinematics of the constrained point and its Jacobian (3 rows of n, row-major).
 pub type Kinematics = dyn Fn(&[f64]) -> ([f64; 3], Vec<f64>) + Send + Sync;
@@ -113,7 +115,9 @@ pub struct ScpConfig {
     pub slack_penalty: f64,
     /// Accept a step when true gain / predicted gain exceeds this.
     pub accept_ratio: f64,
-    /// Stop when the predicted gain falls below this fraction of |f| (at least 1e-3).
+    /// Stop when the predicted gain falls below this fraction of |f| (at least 1e-3). Only
+    /// with `curvature` does the prediction shrink near an optimum: a linear model inside a
+    /// trust region nearly always predicts a gain.
     pub tolerance: f64,
     /// The LP aims this far inside the joint box (rad) and the Cartesian box (m), so that a plan
     /// on a boundary stays inside after the actions are rounded to float32 on the wire.
@@ -122,6 +126,11 @@ pub struct ScpConfig {
     /// plan, π unrolled through Ψ (not in the paper; off: the action box only). Exploration then
     /// stays near the data the critic was trained on, as OU's does.
     pub radius: Option<f64>,
+    /// Model the objective's curvature (not in the paper; off: the paper-era LP). Each iteration
+    /// is then a QP, maximising `g·Δa − σ/2 ‖Δa‖²` with σ the objective's curvature along the
+    /// last accepted step (Barzilai–Borwein), so a step's length follows the objective rather
+    /// than the trust region alone, and the predicted gain vanishes at a constrained optimum.
+    pub curvature: bool,
 }
 
 impl Default for ScpConfig {
@@ -133,9 +142,10 @@ impl Default for ScpConfig {
             trust_max: 2.0,
             slack_penalty: 1e3,
             accept_ratio: 0.1,
-            tolerance: 1e-4,
+            tolerance: 2e-3,
             margin: 1e-6,
             radius: None,
+            curvature: true,
         }
     }
 }
@@ -146,6 +156,8 @@ pub struct Scp {
     steps: usize,
     has_ee: bool,
     a_pattern: CscMatrix<f64>,
+    /// The QP's curvature term (upper triangle): ‖Δa‖² in the joint-offset variables.
+    p_pattern: CscMatrix<f64>,
     solver: Option<DefaultSolver<f64>>,
     cfg: ScpConfig,
     /// LP solves of the last call.
@@ -154,11 +166,23 @@ pub struct Scp {
 
 const BIG: f64 = 1e6;
 
+/// The largest inset (m): a step that overshoots by more is backed off, not aimed inside.
+const MAX_INSET: f64 = 0.002;
+
+/// One iteration's model: trust region Δ, curvature σ, Cartesian inset (m).
+#[derive(Clone, Copy)]
+struct Model {
+    trust: f64,
+    sigma: f64,
+    inset: f64,
+}
+
 impl Scp {
     /// A planner for `steps = H + 1` actions of `n` dimensions, with or without a Cartesian box.
     pub fn new(n: usize, steps: usize, has_ee: bool, cfg: ScpConfig) -> Self {
         let a_pattern = pattern(n, steps, has_ee);
-        Self { n, steps, has_ee, a_pattern, solver: None, cfg, solves: 0 }
+        let p_pattern = curvature_pattern(n, steps, has_ee);
+        Self { n, steps, has_ee, a_pattern, p_pattern, solver: None, cfg, solves: 0 }
     }
 
     fn vars(&self) -> usize {
@@ -194,28 +218,59 @@ impl Scp {
         let lower: Vec<f64> = plan.iter().map(|&a| (a as f64 - r).max(-1.0)).collect();
         let upper: Vec<f64> = plan.iter().map(|&a| (a as f64 + r).min(1.0)).collect();
         let mut trust = self.cfg.trust;
+        // Curvature σ of −f per unit of normalised action (0: the LP until a step measures it).
+        let mut sigma = 0.0;
+        // How far inside the Cartesian box the linearised rows aim, beyond `margin`: grown from
+        // the overshoot of steps that ended outside, so that steps along a boundary stop
+        // needing their back-off, and halved after each step that did not.
+        let mut inset = 0.0;
         self.solves = 0;
         while iterations < self.cfg.iterations && trust >= self.cfg.trust_min {
             iterations += 1;
-            let Some((step, predicted)) = self.solve(&plan, &grad, limits, trust, (&lower, &upper)) else { break };
-            let candidate = shifted(&plan, &step, &lower, &upper);
-            let cand_violation = limits.violation(&candidate);
-            // Converged: the linear model promises less than `tolerance` relative to |f|.
+            let model = Model { trust, sigma, inset };
+            let Some((step, predicted)) = self.solve(&plan, &grad, limits, model, (&lower, &upper)) else {
+                break;
+            };
+            // Converged: the model promises less than `tolerance` relative to |f|.
             if predicted <= self.cfg.tolerance * value.abs().max(1e-3) && violation <= 0.0 {
                 break;
             }
+            let mut candidate = shifted(&plan, &step, &lower, &upper);
+            let mut cand_violation = limits.violation(&candidate);
+            // A step to a boundary can end just outside it, by the kinematics' curvature that
+            // the linearised rows miss: take the feasible part of the step (kinematics only, no
+            // objective evaluation) rather than shrinking the region for it.
+            let mut t = 1.0;
+            if cand_violation > 0.0 {
+                inset = (2.0 * cand_violation).max(inset).min(MAX_INSET);
+            } else {
+                inset /= 2.0;
+            }
+            while violation <= 0.0 && cand_violation > 0.0 && t > 0.1 {
+                t *= 0.5;
+                let part: Vec<f64> = step.iter().map(|d| d * t).collect();
+                candidate = shifted(&plan, &part, &lower, &upper);
+                cand_violation = limits.violation(&candidate);
+            }
+            let predicted = if t < 1.0 { model_gain(&grad, &step, sigma, t) } else { predicted };
             let (v, g) = f(&candidate)?;
             evaluations += 1;
             let feasible_ok = if violation > 0.0 { cand_violation < violation } else { cand_violation <= 0.0 };
             let ratio = if predicted > 0.0 { (v - value) / predicted } else { 0.0 };
             let improves = if violation > 0.0 { true } else { ratio >= self.cfg.accept_ratio };
             if feasible_ok && improves {
+                if self.cfg.curvature {
+                    sigma = curvature(&plan, &candidate, &grad, &g, sigma);
+                }
                 (plan, value, grad, violation) = (candidate, v, g, cand_violation);
-                if ratio > 0.75 {
+                if ratio > 0.75 && t == 1.0 {
                     trust = (trust * 2.0).min(self.cfg.trust_max);
                 }
             } else {
-                trust /= 4.0;
+                // A curvature-limited step can be shorter than the region: shrink from the step,
+                // or the next iteration would solve for the same step again.
+                let longest = step.iter().fold(0.0f64, |m, d| m.max(d.abs()));
+                trust = trust.min(longest) / 4.0;
             }
         }
         if violation > 0.0 {
@@ -246,7 +301,8 @@ impl Scp {
             if violation <= 0.0 || trust < self.cfg.trust_min {
                 break;
             }
-            let Some((step, _)) = self.solve(&plan, &flat, limits, trust, (&lower, &upper)) else { break };
+            let model = Model { trust, sigma: 0.0, inset: 0.0 };
+            let Some((step, _)) = self.solve(&plan, &flat, limits, model, (&lower, &upper)) else { break };
             let candidate = shifted(&plan, &step, &lower, &upper);
             let v = limits.violation(&candidate);
             if v < violation {
@@ -258,16 +314,18 @@ impl Scp {
         (violation <= 0.0).then_some(plan)
     }
 
-    /// One LP: the step in normalised actions and the predicted gain, or `None` if it failed.
-    /// `bounds`: the lower and upper limit of every planned action (normalised, within [−1, 1]).
+    /// One LP (a QP where `sigma` > 0): the step in normalised actions and the predicted gain,
+    /// or `None` if it failed. `bounds`: the lower and upper limit of every planned action
+    /// (normalised, within [−1, 1]).
     fn solve(
         &mut self,
         plan: &[f32],
         grad: &[f32],
         limits: &Limits,
-        trust: f64,
+        model: Model,
         bounds: (&[f64], &[f64]),
     ) -> Option<(Vec<f64>, f64)> {
+        let Model { trust, sigma, inset } = model;
         let (n, s) = (self.n, self.steps);
         let targets = limits.targets(plan);
         // Objective: maximise g·Δa with Δa_k = (δq_{k+1} − δq_k) / half.
@@ -281,15 +339,17 @@ impl Scp {
                 }
             }
         }
+        let mut scale = 1.0;
         if self.has_ee {
             // An ℓ1 penalty keeps the box only while it outweighs what leaving pays: scale it with
             // the objective's steepest gain per unit of joint motion (a trained critic's gradients
             // are large), so slack is used only where the box cannot be reached at all.
             // Dividing the gains instead of multiplying the penalty keeps the LP well scaled.
-            let steepest = q[..n * s].iter().fold(1.0f64, |m, c| m.max(c.abs()));
-            q[..n * s].iter_mut().for_each(|c| *c /= steepest);
+            scale = q[..n * s].iter().fold(1.0f64, |m, c| m.max(c.abs()));
+            q[..n * s].iter_mut().for_each(|c| *c /= scale);
             q[n * s..].iter_mut().for_each(|c| *c = self.cfg.slack_penalty);
         }
+        let p_values = curvature_values(&self.p_pattern, sigma / scale, &limits.half, n);
         let mut values = self.a_pattern.nzval.clone();
         let mut b = Vec::with_capacity(self.a_pattern.m);
         // Rows, in `pattern`'s order. (1) Action box ∩ trust region on Δa_k, as bounds on
@@ -316,8 +376,8 @@ impl Scp {
             for k in 0..s {
                 let (p, j) = (ee.fk)(&targets[k * n..(k + 1) * n]);
                 for ((&pc, &lo), &hi) in p.iter().zip(&ee.lower).zip(&ee.upper) {
-                    b.push(hi - self.cfg.margin - pc);
-                    b.push(pc - lo - self.cfg.margin);
+                    b.push(hi - self.cfg.margin - inset - pc);
+                    b.push(pc - lo - self.cfg.margin - inset);
                 }
                 jac_values.push(j);
             }
@@ -333,6 +393,7 @@ impl Scp {
         );
         let solver = match self.solver.as_mut() {
             Some(solver) => {
+                solver.update_P(&p_values).ok()?;
                 solver.update_q(&q).ok()?;
                 solver.update_A(&a.nzval).ok()?;
                 solver.update_b(&b).ok()?;
@@ -343,9 +404,16 @@ impl Scp {
                     .verbose(false)
                     .presolve_enable(false)
                     .input_sparse_dropzeros(false)
+                    // A step needs a few digits, not Clarabel's 1e-8: fewer interior-point
+                    // iterations per solve.
+                    .tol_gap_abs(1e-6)
+                    .tol_gap_rel(1e-6)
+                    .tol_feas(1e-6)
+                    .tol_ktratio(1e-5)
                     .build()
                     .ok()?;
-                let p = CscMatrix::zeros((self.vars(), self.vars()));
+                let mut p = self.p_pattern.clone();
+                p.nzval = p_values;
                 let cones = [NonnegativeConeT(a.m)];
                 self.solver.insert(DefaultSolver::new(&p, &q, &a, &b, &cones, settings).ok()?)
             }
@@ -363,7 +431,7 @@ impl Scp {
                 let prev = if k > 0 { x[(k - 1) * n + i] } else { 0.0 };
                 let d = (x[k * n + i] - prev) / limits.half[i];
                 step[k * n + i] = d;
-                predicted += grad[k * n + i] as f64 * d;
+                predicted += grad[k * n + i] as f64 * d - 0.5 * sigma * d * d;
             }
         }
         Some((step, predicted))
@@ -394,86 +462,6 @@ fn back_off(plan: &[f32], limits: &Limits) -> Option<Vec<f32>> {
         }
     }
     (limits.violation(&still) == 0.0).then_some(still)
-}
-
-/// The constraint matrix's fixed pattern (values are placeholders for the Jacobian blocks).
-/// Rows: action/trust pairs, joint-box pairs, Cartesian pairs, slack signs. Columns: δq_1 …
-/// δq_{H+1} (n each), then ξ_1 … ξ_{H+1} (3 each).
-fn pattern(n: usize, s: usize, has_ee: bool) -> CscMatrix<f64> {
-    let (mut rows, mut cols, mut vals) = (Vec::new(), Vec::new(), Vec::new());
-    let mut row = 0;
-    let var = |k: usize, i: usize| k * n + i;
-    for k in 0..s {
-        for i in 0..n {
-            // δq_k − δq_{k−1} ≤ …, and −(δq_k − δq_{k−1}) ≤ …
-            for sign in [1.0, -1.0] {
-                rows.push(row);
-                cols.push(var(k, i));
-                vals.push(sign);
-                if k > 0 {
-                    rows.push(row);
-                    cols.push(var(k - 1, i));
-                    vals.push(-sign);
-                }
-                row += 1;
-            }
-        }
-    }
-    for k in 0..s {
-        for i in 0..n {
-            for sign in [1.0, -1.0] {
-                rows.push(row);
-                cols.push(var(k, i));
-                vals.push(sign);
-                row += 1;
-            }
-        }
-    }
-    if has_ee {
-        let xi = |k: usize, c: usize| n * s + 3 * k + c;
-        for k in 0..s {
-            for c in 0..3 {
-                for sign in [1.0, -1.0] {
-                    for i in 0..n {
-                        rows.push(row);
-                        cols.push(var(k, i));
-                        vals.push(sign); // replaced by ±J[c][i] each iteration
-                    }
-                    rows.push(row);
-                    cols.push(xi(k, c));
-                    vals.push(-1.0);
-                    row += 1;
-                }
-            }
-        }
-        for k in 0..s {
-            for c in 0..3 {
-                rows.push(row);
-                cols.push(xi(k, c));
-                vals.push(-1.0);
-                row += 1;
-            }
-        }
-    }
-    CscMatrix::new_from_triplets(row, n * s + if has_ee { 3 * s } else { 0 }, rows, cols, vals)
-}
-
-/// Writes ±J into the Cartesian rows' entries of `values` (CSC order of `pattern`).
-#[allow(clippy::needless_range_loop)] // a CSC column is a range of indices into two arrays
-fn fill_jacobians(a: &CscMatrix<f64>, values: &mut [f64], jac: &[Vec<f64>], n: usize, s: usize) {
-    let first_cart_row = 4 * n * s;
-    for col in 0..n * s {
-        let (k, i) = (col / n, col % n);
-        for idx in a.colptr[col]..a.colptr[col + 1] {
-            let r = a.rowval[idx];
-            if r >= first_cart_row && r < first_cart_row + 6 * s {
-                let local = r - first_cart_row;
-                let (point, c, sign) = (local / 6, (local % 6) / 2, if local % 2 == 0 { 1.0 } else { -1.0 });
-                debug_assert_eq!(point, k, "a Cartesian row touches its own point's joints only");
-                values[idx] = sign * jac[k][c * n + i];
-            }
-        }
-    }
 }
 
 #[cfg(test)]

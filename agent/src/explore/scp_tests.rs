@@ -11,7 +11,9 @@ fn a_linear_objective_goes_to_the_corner_of_the_action_box() {
     let g = vec![1.0, -2.0, 0.5, -0.1];
     let mut scp = Scp::new(2, 2, false, ScpConfig::default());
     let out = scp.maximise(&mut linear(g), &[0.0; 4], &Limits::actions_only(2)).unwrap();
-    assert_eq!(out.plan, vec![1.0, -1.0, 1.0, -1.0]);
+    for (x, want) in out.plan.iter().zip([1.0, -1.0, 1.0, -1.0]) {
+        assert!((x - want).abs() < 1e-5, "plan {:?}", out.plan);
+    }
     assert!((out.value - 3.6).abs() < 1e-5);
 }
 
@@ -154,4 +156,29 @@ fn from_a_pose_outside_the_box_the_plan_heads_back_in_even_without_iterations() 
     let cfg = ScpConfig { iterations: 0, ..ScpConfig::default() };
     let out = Scp::new(2, 3, true, cfg).maximise(&mut linear(vec![1e5; 6]), &[1.0; 6], &limits).unwrap();
     assert!(limits.violation(&out.plan) <= 1e-9, "plan {:?} stays outside", out.plan);
+}
+
+/// f(x) = −½ Σ c_j (x_j − t_j)²: concave, optimum t clipped to the box.
+fn bowl(c: Vec<f32>, t: Vec<f32>) -> impl FnMut(&[f32]) -> candle_core::Result<(f64, Vec<f32>)> {
+    move |x: &[f32]| {
+        let v = x.iter().zip(&c).zip(&t).map(|((x, c), t)| -0.5 * (c * (x - t) * (x - t)) as f64).sum();
+        Ok((v, x.iter().zip(&c).zip(&t).map(|((x, c), t)| -c * (x - t)).collect()))
+    }
+}
+
+#[test]
+fn with_curvature_a_concave_objective_reaches_its_optimum_and_stops_there() {
+    // Optimum (0.3, −0.2, 0.5, 1.0 clipped from 1.4): f* = −½·2·0.4² = −0.16. Curvatures 1–2.
+    let (c, t) = (vec![1.0, 1.5, 1.2, 2.0], vec![0.3, -0.2, 0.5, 1.4]);
+    let best = -0.16;
+    let mut curved = Scp::new(2, 2, false, ScpConfig::default());
+    let out = curved.maximise(&mut bowl(c.clone(), t.clone()), &[0.0; 4], &Limits::actions_only(2)).unwrap();
+    assert!((out.value - best).abs() < 2e-3, "value {} of {best}, plan {:?}", out.value, out.plan);
+    assert!(curved.solves < 20, "it stops where the predicted gain vanishes: {} solves", curved.solves);
+    // The linear model gets no nearer, with more solves.
+    let mut linear_model = Scp::new(2, 2, false, ScpConfig { curvature: false, ..ScpConfig::default() });
+    let lin = linear_model.maximise(&mut bowl(c, t), &[0.0; 4], &Limits::actions_only(2)).unwrap();
+    eprintln!("curved: {} in {} solves; linear: {} in {}", out.value, curved.solves, lin.value, linear_model.solves);
+    assert!(out.value >= lin.value - 1e-6, "curved {} vs linear {}", out.value, lin.value);
+    assert!(curved.solves < linear_model.solves);
 }

@@ -61,6 +61,7 @@ impl Trainer {
         let mut trajopt =
             TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
         trajopt.scp.radius = cfg.plan_radius;
+        trajopt.scp.curvature = cfg.plan_curvature;
         let explore = ExploreConfig {
             trajopt,
             sigma: cfg.sigma,

@@ -22,7 +22,8 @@ use crate::explore::{ExploreKind, Objective};
 
 /// Every setting of a training run (see the module's docs). A key missing from a stored
 /// `run.json` (a setting added since the run began) reads as its default, except `ou_dt`, which
-/// reads as 1.0, the value runs had before the flag and its 0.01 default.
+/// reads as 1.0, the value runs had before the flag and its 0.01 default, and `plan_curvature`,
+/// which reads as false (the planner runs had before it).
 #[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct RunConfig {
@@ -112,6 +113,12 @@ pub struct RunConfig {
     /// plan, in normalised action units (not in the paper; off: anywhere in the action box).
     #[arg(long, value_name = "R")]
     pub plan_radius: Option<f64>,
+    /// The constrained planner models the objective's curvature along its last step, so each
+    /// iteration is a QP and it stops where the predicted gain vanishes (not in the paper;
+    /// false: a linear model in a trust region, always all its iterations, as runs before it).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    #[serde(default = "linear_before_curvature")]
+    pub plan_curvature: bool,
     /// Episodes to train in all (a resumed run stops at the same total).
     #[arg(long, default_value_t = 10)]
     pub episodes: u64,
@@ -211,6 +218,11 @@ pub struct RunConfig {
 /// dt 1, whatever the default is now.
 fn ou_dt_before_its_default_changed() -> f64 {
     1.0
+}
+
+/// The planner of a stored run.json without `plan_curvature`: such runs planned with the LP.
+fn linear_before_curvature() -> bool {
+    false
 }
 
 /// Settings that may differ between a run and its resumption.
@@ -410,5 +422,14 @@ mod tests {
         assert!(!committed.contains("ou_dt"), "the committed OU run predates the flag");
         let c: RunConfig = serde_json::from_str(&committed).unwrap();
         assert_eq!((c.explore, c.ou_dt), (ExploreKind::Ou, 1.0));
+    }
+
+    #[test]
+    fn a_stored_run_without_plan_curvature_planned_with_the_lp() {
+        let mut stored = serde_json::to_value(RunConfig::default()).unwrap();
+        assert!(RunConfig::default().plan_curvature, "new runs model the curvature");
+        stored.as_object_mut().unwrap().remove("plan_curvature");
+        let back: RunConfig = serde_json::from_value(stored).unwrap();
+        assert!(!back.plan_curvature, "an older run resumes with the planner it began with");
     }
 }
