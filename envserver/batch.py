@@ -1,13 +1,18 @@
 """`<prefix>/step_batch` of a vectorised server (PROTOCOL.md §9): N steps in one query.
 
 The batch is decoded and checked as a whole first (a malformed one is one `bad_request` and
-changes nothing); then each item goes to its instance's env thread as the step it stands for, so
-the instances step in parallel and each item passes the checks of §6 and the exactly-once rules
-of §7 on its own. The reply is sent once every item has its result (a reply or an error, a
-`timeout` from the instance's watchdog included), and at the latest `step_s` after the batch came:
-the instance's watchdog bounds only the call it is running, so an item queued behind a slow call
-would otherwise hold every other item's result back. Each item's reply is the bytes a plain
-`step` would have sent, spliced into the batch reply unchanged.
+changes nothing); then each item is the step it stands for on its instance, so each item passes
+the checks of §6 and the exactly-once rules of §7 on its own. Where the items' instances share
+one env thread (`--env-threads one`), the batch goes to that thread as one piece of work and its
+items are stepped one after another there: one thread hand-off for the batch. Where each instance
+has its own thread, each item goes to its instance's thread, so the instances step in parallel.
+
+The reply is sent once every item has its result (a reply or an error, a `timeout` from the env
+thread's watchdog included), and at the latest `step_s` after the batch came: a watchdog bounds
+only the call it is running, so an item queued behind a slow call would otherwise hold every
+other item's result back. An item answered `timeout` still runs when its turn comes, and its
+result is cached for the retry, as §8 says. Each item's reply is the bytes a plain `step` would
+have sent, spliced into the batch reply unchanged (so no item is encoded twice).
 """
 
 from __future__ import annotations
@@ -16,9 +21,9 @@ import collections
 import threading
 import time
 
-import msgpack
+import zenoh
 
-from envserver import protocol
+from envserver import protocol, replies
 from envserver.errors import BadRequest, ProtocolError, Timeout
 from envserver.instance import Instance, QueryReply, payload_of
 from envserver.service import guarded
@@ -45,31 +50,27 @@ class Gather:
             self._left -= 1
             last = self._left == 0
         if last:
-            self._reply.ok(self._encode())
+            self._reply.ok(replies.batch_reply(self._results))
         return True
 
     def expire(self, message: str) -> None:
         """Answers every item still without a result `timeout` (its step may still run)."""
+        self.err(Timeout(message))
+
+    def err(self, exc: ProtocolError) -> None:
+        """Answers every item still without a result with `exc`."""
         for k in range(len(self._results)):
             if self._results[k] is None:
-                self._put(k, Gather.item(self._indices[k], None, Timeout(message)))
+                self._put(k, Gather.item(self._indices[k], None, exc))
 
     @property
     def answered(self) -> bool:
         return self._left == 0
 
-    def _encode(self) -> bytes:
-        # Canonical bytes as protocol.encode(StepBatchReply) would write them, with each item's
-        # step reply spliced in as it was encoded.
-        out = [b"\x81", protocol.pack("results"), _array_header(len(self._results))]
-        out.extend(self._results)
-        return b"".join(out)
-
     @staticmethod
     def item(i: int, reply: bytes | None, error: ProtocolError | None) -> bytes:
-        err = protocol.pack(protocol.Error.of(error).to_wire()) if error is not None else b"\xc0"
-        return b"".join((b"\x83", protocol.pack("i"), protocol.pack(i), protocol.pack("reply"), reply or b"\xc0",
-                         protocol.pack("error"), err))  # fmt: skip
+        err = protocol.encode(protocol.Error.of(error)) if error is not None else None
+        return replies.batch_item(i, reply, err)
 
 
 class Slot:
@@ -83,16 +84,11 @@ class Slot:
 
     def ok(self, payload: bytes) -> bool:
         g = self._gather
-        return g._put(self._k, Gather.item(g._indices[self._k], payload, None))
+        return g._put(self._k, replies.batch_item(g._indices[self._k], payload, None))
 
     def err(self, exc: ProtocolError) -> bool:
         g = self._gather
         return g._put(self._k, Gather.item(g._indices[self._k], None, exc))
-
-
-def _array_header(n: int) -> bytes:
-    packer = msgpack.Packer()
-    return packer.pack_array_header(n)
 
 
 class BatchStep:
@@ -101,9 +97,16 @@ class BatchStep:
     def __init__(self, instances: list[Instance], key: str, max_bytes: int, tick: float = 0.05):
         self.instances = instances
         self.key = key
+        self._reply_key = zenoh.KeyExpr(key)
         self.max_bytes = max_bytes
         # Every instance serves the same env, so one bound; deadlines then come in arrival order.
         self.step_s = instances[0].service.spec.timeouts.step_s
+        first = instances[0].service.spec
+        # Then one decoder checks every item's action (an env may, oddly, differ per instance).
+        self._one_action_space = all(
+            i.service.spec.action_space == first.action_space and i.service.spec.clip_actions == first.clip_actions
+            for i in instances
+        )
         self._pending: collections.deque[tuple[float, Gather]] = collections.deque()
         self._tick = tick
         # A daemon: it holds nothing that needs closing, and ends with the server's process.
@@ -124,10 +127,11 @@ class BatchStep:
                     gather.expire(message)
 
     def __call__(self, query) -> None:
-        guarded(self.handle, QueryReply(query, self.key), payload_of(query))
+        guarded(self.handle, QueryReply(query, self._reply_key), payload_of(query))
 
     def handle(self, reply: QueryReply, payload: bytes | None) -> None:
-        req = protocol.decode(protocol.StepBatchRequest, payload, self.max_bytes)
+        arrived = time.monotonic()
+        req = protocol.decode_step_batch(payload, self.max_bytes)
         n = len(self.instances)
         indices = [item.i for item in req.steps]
         for i in indices:
@@ -137,10 +141,25 @@ class BatchStep:
             raise BadRequest("step_batch names an instance twice; one step per instance per batch")
         gather = Gather(reply, indices)
         if not indices:
-            reply.ok(gather._encode())
+            reply.ok(replies.batch_reply([]))
             return
-        self._pending.append((time.monotonic() + self.step_s, gather))
+        self._pending.append((arrived + self.step_s, gather))
+        instances, lease = self.instances, req.lease
+        threads = {instances[i].env_thread for i in indices}
+        if len(threads) == 1:
+            threads.pop().submit(self._step_all, gather, (lease, req.steps))
+            return
         for k, item in enumerate(req.steps):
-            instance = self.instances[item.i]
-            step = protocol.StepRequest(req.v, req.lease, item.episode, item.t, item.action)
-            instance.submit(instance.service.step_request, gather.slot(k), step)
+            service = instances[item.i].service
+            instances[item.i].submit(service.step_item, gather.slot(k), (lease, item.episode, item.t, item.action))
+
+    def _step_all(self, gather: Gather, work: tuple) -> None:
+        """On the env thread all the items' instances share: each item in turn, their actions
+        checked together first."""
+        lease, steps = work
+        instances = self.instances
+        raw = [item.action for item in steps]
+        actions = instances[0].service.action_decoder.many(raw) if self._one_action_space else [None] * len(raw)
+        for k, item in enumerate(steps):
+            args = (lease, item.episode, item.t, item.action, actions[k])
+            guarded(instances[item.i].service.step_item, gather.slot(k), args)

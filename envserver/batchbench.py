@@ -5,7 +5,11 @@ For each N it serves the Mock with `--num-envs N` (4×4 images, no time limit), 
 of a real `step_batch` reply, starts `envserver echo` replying that many bytes, and runs
 `agent bench batch` against both: per env step, the batched step, the same steps one query each,
 and the bare Zenoh echo of a batch divided by N (what the transport alone costs per env step).
-Everything in one row comes from one run of the agent, interleaved in rounds.
+Everything in those columns comes from one run of the agent, interleaved in rounds. Beside them,
+in this process right before and right after that run (as many steps each time as the agent
+times batches; the median of both), N of the same Mocks stepped in-process by
+`gymnasium.vector.SyncVectorEnv`: the floor any served batch is held to (goal at N = 16: the
+served batch within 2x of it). `--env-threads` is passed to the server.
 
 `bench fleet` serves 4 Mocks whose step takes `--step-delay` seconds (an env with physics or a
 robot behind it: the case where more servers pay), and runs `agent bench fleet`, which steps 1, 2
@@ -17,15 +21,26 @@ from __future__ import annotations
 import argparse
 import json
 import secrets
+import statistics
 import subprocess
+import time
 
+import gymnasium
 import numpy as np
 
 from envserver import procs, protocol
 from envserver.connection import Connection
 
 SIZES = (1, 4, 16, 64)
-HEADER = ["N", "batch µs/step", "one query each µs/step", "echo of a batch / N µs", "one-each / batch"]
+HEADER = [
+    "N",
+    "batch µs/step",
+    "one query each µs/step",
+    "echo of a batch / N µs",
+    "SyncVectorEnv µs/step",
+    "batch / SyncVectorEnv",
+    "one-each / batch",
+]
 
 
 def _reply_bytes(prefix: str, endpoint: str, n: int) -> int:
@@ -49,11 +64,33 @@ def _reply_bytes(prefix: str, endpoint: str, n: int) -> int:
             c.close()
 
 
-def measure(agent: str, n: int, batches: int) -> dict:
+def sync_vector_us(n: int, batches: int) -> list[float]:
+    """µs per `SyncVectorEnv.step` of N in-process Mocks made as the server makes them."""
+    from envserver import envload
+
+    envs = gymnasium.vector.SyncVectorEnv([lambda: envload.make_env("py_envs/Mock-v0", {}, 10**9)] * n)
+    try:
+        envs.reset(seed=0)
+        # One action every step, as the agent's bench sends; zeros never end a Mock episode, so no
+        # step is an auto-reset (the agent resets ended instances outside its timing).
+        action = np.zeros(envs.action_space.shape, envs.action_space.dtype)
+        out = []
+        for k in range(batches + batches // 10):
+            t0 = time.perf_counter()
+            envs.step(action)
+            if k >= batches // 10:
+                out.append((time.perf_counter() - t0) * 1e6)
+        return out
+    finally:
+        envs.close()
+
+
+def measure(agent: str, n: int, batches: int, env_threads: str = "auto") -> dict:
     env_ep = f"tcp/127.0.0.1:{procs.free_port()}"
     echo_ep = f"tcp/127.0.0.1:{procs.free_port()}"
     prefix = f"rlbench/vec{n}"
     serve = ["serve", "py_envs/Mock-v0", "--key", prefix, "--listen", env_ep, "--num-envs", str(n)]
+    serve += ["--env-threads", env_threads]
     server = procs.start([*serve, "--max-episode-steps", str(10**9)], stderr=subprocess.DEVNULL)
     echo = None
     try:
@@ -62,12 +99,15 @@ def measure(agent: str, n: int, batches: int) -> dict:
         echo = procs.start(echo_args, stderr=subprocess.DEVNULL)
         cmd = [agent, "bench", "batch", "--env", prefix, "--connect", env_ep, "--echo-key", f"{prefix}-echo"]
         cmd += ["--echo-connect", echo_ep, "--batches", str(batches), "--json"]
+        sync = sync_vector_us(n, batches)
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=True).stdout
+        sync += sync_vector_us(n, batches)
         lines = [line for line in out.splitlines() if line.strip().startswith("{")]
         if not lines:
             raise RuntimeError(f"{agent} printed no JSON line; its output was:\n{out}")
         result = json.loads(lines[-1])
         result["reply_bytes"] = size
+        result["sync_vector_median_us"] = statistics.median(sync)
         return result
     finally:
         if echo is not None:
@@ -79,7 +119,9 @@ def row(m: dict) -> list[str]:
     n = m["n"]
     batch, single = m["batch"]["median_us"] / n, m["single"]["median_us"] / n
     echo = m["zenoh_echo"]["median_us"] / n
-    return [str(n), f"{batch:.1f}", f"{single:.1f}", f"{echo:.1f}", f"{single / batch:.2f}"]
+    sync = m["sync_vector_median_us"] / n
+    cells = [f"{batch:.1f}", f"{single:.1f}", f"{echo:.1f}", f"{sync:.1f}", f"{batch / sync:.2f}"]
+    return [str(n), *cells, f"{single / batch:.2f}"]
 
 
 def render(rows: list[list[str]], markdown: bool, header: list[str] = HEADER) -> str:
@@ -96,11 +138,15 @@ def main(argv: list[str]) -> int:
     p.add_argument("--sizes", default=",".join(map(str, SIZES)), metavar="N,N,…", help="batch sizes (1,4,16,64)")
     p.add_argument("--batches", type=int, default=500, metavar="K", help="timed batches per measurement (500)")
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    p.add_argument(
+        "--env-threads", choices=("auto", "one", "per-env"), default="auto", help="the server's --env-threads (auto)"
+    )
     args = p.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
     if any(n < 1 for n in sizes):
         p.error("--sizes: every N must be at least 1")
-    print(render([row(measure(args.agent, n, args.batches)) for n in sizes], args.markdown))
+    rows = [row(measure(args.agent, n, args.batches, args.env_threads)) for n in sizes]
+    print(render(rows, args.markdown))
     return 0
 
 

@@ -72,6 +72,14 @@ def parser() -> argparse.ArgumentParser:
         "(instance i is seeded S + i and records to DIR/<i>)",
     )
     s.add_argument(
+        "--env-threads",
+        choices=("auto", "one", "per-env"),
+        default="auto",
+        help="with --num-envs: one thread steps every instance (one; a batch costs one thread hand-off), or each "
+        "instance has its own (per-env; instances step in parallel where the env waits outside Python, as a robot "
+        "does). auto (default): what the env's metadata['envserver_threads'] asks for, else one",
+    )
+    s.add_argument(
         "--max-request-bytes",
         type=int,
         default=protocol.DEFAULT_MAX_REQUEST_BYTES,
@@ -101,7 +109,7 @@ def parser() -> argparse.ArgumentParser:
         "`bench ENV` / `bench all`: steps/s and ms per render of an env in-process "
         "(see `python -m envserver bench all --help`).",
     )
-    b.add_argument("what", help="`step`, `batch`, `fleet` (see `bench batch --help`), an env id, or `all`")
+    b.add_argument("what", help="`step`, `batch`, `fleet`, `peers` (see `bench batch --help`), an env id, or `all`")
     b.add_argument("--steps", type=int, default=2000, metavar="N", help="round trips per measurement (2000)")
     b.add_argument("--agent", metavar="PATH", help="the Rust agent binary, to measure its client too")
     b.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -110,6 +118,10 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:2] == ["bench", "peers"]:
+        from envserver import peerbench
+
+        return peerbench.main(argv[2:])
     if argv[:2] in (["bench", "batch"], ["bench", "fleet"]):
         from envserver import batchbench
 
@@ -138,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             clip_actions=args.clip_actions,
             max_request_bytes=args.max_request_bytes,
             num_envs=args.num_envs,
+            env_threads=args.env_threads,
         )
         return serve(opts)
     if args.command == "echo":

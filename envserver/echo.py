@@ -83,9 +83,11 @@ def echo(
     session = zenoh.open(zconf.make_config(zenoh_config, listen, connect))
     inbox: queue.SimpleQueue = queue.SimpleQueue()
 
+    reply_key = zenoh.KeyExpr(key)
+
     def serve_loop() -> None:
         while (query := inbox.get()) is not None:
-            QueryReply(query, key).ok(payload)
+            QueryReply(query, reply_key).ok(payload)
 
     server = threading.Thread(target=serve_loop, name="echo", daemon=True)
     server.start()

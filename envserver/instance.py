@@ -1,20 +1,26 @@
-"""One served env: its thread, its state and its keys (PROTOCOL.md §1; §9 for many).
+"""One served env: its state and its keys (PROTOCOL.md §1; §9 for many), and the thread it runs on.
 
 A plain server has one instance at `<prefix>`; `serve --num-envs N` has N at `<prefix>/<i>`, each
-with its own env thread, lease, exactly-once caches, watchdog and `alive` token, sharing the
-server's Zenoh session and boot id.
+with its own lease, exactly-once caches and `alive` token, sharing the server's Zenoh session and
+boot id.
 
-- The env thread makes the env, then serves `reset`, `step` and `render` one at a time, and
-  closes the env: MuJoCo and EGL contexts belong to the thread that made them. Those three
-  queryables use a direct callback (run on the Zenoh thread that received the query) that only
-  puts the query in the env thread's inbox, so a step costs one thread hand-off, as a channel
-  handler would, while one thread waits on three keys (Zenoh has no select over channels).
-  A duplicate that arrives while its first copy runs waits in the inbox and then finds the
-  cached reply: that is the "duplicate waits" rule of §7. The batched step (`batch.py`) puts its
-  items in the same inboxes.
+- An `EnvThread` makes the envs of its instances, then serves their `reset`, `step` and `render`
+  one at a time, and closes them: MuJoCo and EGL contexts belong to the thread that made them.
+  Those three queryables use a direct callback (run on the Zenoh thread that received the query)
+  that only puts the query in the thread's inbox, so a step costs one thread hand-off, as a
+  channel handler would, while one thread waits on many keys (Zenoh has no select over
+  channels). A duplicate that arrives while its first copy runs waits in the inbox and then finds
+  the cached reply: that is the "duplicate waits" rule of §7. The batched step (`batch.py`) puts
+  its work in the same inboxes.
+- Each instance has its own thread (`--env-threads per-env`), or one thread serves them all
+  (`one`), as `gymnasium.vector.SyncVectorEnv` steps its envs: a fast env's batch is then stepped
+  in one go instead of being handed to N threads that queue for one GIL. Per-env threads pay off
+  when steps wait outside Python (a robot, a sleep, a simulator that drops the GIL): `auto` (the
+  default) takes what the env's `metadata["envserver_threads"]` asks for, else `one`.
 - `spec`, `status`, `acquire` and `release` are ordinary callbacks guarded by the state lock, so
   they are answered while the env is busy.
-- the watchdog answers `timeout` for a reset or step past its bound (§8) and expires leases.
+- each thread's watchdog answers `timeout` for the reset or step it runs past its bound (§8) and
+  expires its instances' leases.
 - a liveliness subscriber on `<prefix>/clients/*` ends the lease of a holder whose token goes.
 """
 
@@ -23,6 +29,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import zenoh
@@ -55,6 +62,10 @@ class ServeOptions:
     clip_actions: bool = False
     max_request_bytes: int = protocol.DEFAULT_MAX_REQUEST_BYTES
     num_envs: int | None = None  # None: one env at `key`; N: N envs at `key/<i>` and a batched step
+    env_threads: str = "auto"  # "auto", "one" or "per-env" (see the module docstring)
+
+
+ENV_THREADS = ("auto", "one", "per-env")
 
 
 class QueryReply:
@@ -62,7 +73,7 @@ class QueryReply:
 
     __slots__ = ("_done", "_key", "_lock", "_query")
 
-    def __init__(self, query: zenoh.Query, key: str):
+    def __init__(self, query: zenoh.Query, key: zenoh.KeyExpr | str):
         self._query = query
         self._key = key
         self._lock = threading.Lock()
@@ -99,8 +110,57 @@ def payload_of(query: zenoh.Query) -> bytes | None:
     return payload.to_bytes() if payload is not None else None
 
 
+class EnvThread:
+    """The thread that makes, serves and closes the envs of one or more instances."""
+
+    def __init__(self, name: str):
+        self.instances: list[Instance] = []
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._step: tuple[Service, zenoh.KeyExpr] | None = None
+        self.watchdog = Watchdog(on_tick=self._expire_leases)
+        self.thread = threading.Thread(target=self._main, name=name, daemon=True)
+        self.thread.start()
+
+    def _main(self) -> None:
+        inbox = self.inbox
+        while (item := inbox.get()) is not None:
+            if type(item) is tuple:
+                handler, reply, payload = item
+                guarded(handler, reply, payload)
+            else:  # a bare `step` query of this thread's only instance (see `Instance.declare`)
+                service, key = self._step
+                guarded(service.step, QueryReply(item, key), payload_of(item))
+        for instance in self.instances:
+            if instance.service is not None:
+                try:
+                    instance.service.close()
+                except Exception:
+                    log.exception("closing the env of %s failed", instance.prefix)
+
+    def _expire_leases(self) -> None:
+        for instance in self.instances:
+            if instance.service is not None:
+                instance.service.expire_leases()
+
+    def make(self, instance: Instance) -> None:
+        """Makes `instance`'s env on this thread, after what is queued (see `Instance.wait_ready`)."""
+        self.instances.append(instance)
+        instance.env_thread = self
+        self.inbox.put((instance.make_here, None, None))
+
+    def submit(self, handler: Callable, reply, payload) -> None:
+        """Runs `handler(reply, payload)` on this thread, after what is queued before it."""
+        self.inbox.put((handler, reply, payload))
+
+    def stop(self, join_s: float) -> None:
+        """Ends the thread (after what is queued), closing its envs, then its watchdog."""
+        self.inbox.put(None)
+        self.thread.join(timeout=join_s)
+        self.watchdog.stop()
+
+
 class Instance:
-    """One env at `prefix`, made and served on its own thread."""
+    """One env at `prefix`, made and served on its `EnvThread`."""
 
     def __init__(
         self, opts: ServeOptions, prefix: str, boot: str, seed: int | None, record: str | None, book: LeaseBook
@@ -112,29 +172,23 @@ class Instance:
         self._record = record
         self._book = book
         self.service: Service | None = None
-        self.watchdog: Watchdog | None = None
+        self.env_thread: EnvThread | None = None
         self.startup_error: BaseException | None = None
-        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._ready = threading.Event()
-        self.thread = threading.Thread(target=self._env_main, name=f"env {prefix}", daemon=True)
+
+    @property
+    def watchdog(self) -> Watchdog:
+        return self.env_thread.watchdog
 
     # -- the env thread ------------------------------------------------------------------------
 
-    def _env_main(self) -> None:
+    def make_here(self, _reply=None, _payload=None) -> None:
         try:
             self.service = self._make_service()
         except BaseException as exc:
             self.startup_error = exc
+        finally:
             self._ready.set()
-            return
-        self._ready.set()
-        while (item := self._inbox.get()) is not None:
-            handler, reply, payload = item
-            guarded(handler, reply, payload)
-        try:
-            self.service.close()
-        except Exception:
-            log.exception("closing the env failed")
 
     def _make_service(self) -> Service:
         o = self.opts
@@ -148,7 +202,6 @@ class Instance:
             recorder = Recorder(
                 self._record, o.env, self.boot, protocol.spec_hash(spec), spec.observation_space, spec.action_space
             )
-        self.watchdog = Watchdog(on_tick=lambda: self.service.expire_leases() if self.service else None)
         service = Service(env, spec, state, self.watchdog, recorder, self._seed, o.max_request_bytes)
         state.on_lease_end = recorder.abandon if recorder is not None else None
         obs, act = spec.observation_space, spec.action_space
@@ -157,9 +210,6 @@ class Instance:
 
     # -- any thread ----------------------------------------------------------------------------
 
-    def start(self) -> None:
-        self.thread.start()
-
     def wait_ready(self) -> BaseException | None:
         """Blocks until the env is made; the exception that stopped it, if any."""
         self._ready.wait()
@@ -167,7 +217,7 @@ class Instance:
 
     def submit(self, handler, reply, payload) -> None:
         """Runs `handler(reply, payload)` on the env thread, after what is queued before it."""
-        self._inbox.put((handler, reply, payload))
+        self.env_thread.inbox.put((handler, reply, payload))
 
     def declare(self, session: zenoh.Session) -> list:
         """Declares this instance's queryables and client watch (not yet its `alive` token)."""
@@ -180,24 +230,28 @@ class Instance:
             ("release", service.release),
         ):
             key = f"{self.prefix}/{verb}"
-            declared.append(session.declare_queryable(key, _callback(handler, key)))
-        put = self._inbox.put
+            declared.append(session.declare_queryable(key, _callback(handler, zenoh.KeyExpr(key))))
+        thread = self.env_thread
+        put = thread.inbox.put
         for verb, handler in (("reset", service.reset), ("step", service.step), ("render", service.render)):
-            key = f"{self.prefix}/{verb}"
+            key = zenoh.KeyExpr(f"{self.prefix}/{verb}")
+            if verb == "step" and len(thread.instances) == 1:
+                # The thread's only instance: the step query goes into the inbox as it is, and the
+                # thread reads it there. No Python runs on the Zenoh thread, which then holds the
+                # GIL only for the put (as `envserver echo` does), so the woken env thread does not
+                # queue for the GIL behind it.
+                thread._step = (service, key)
+                on_query = put
+            else:
 
-            def on_query(query, handler=handler, key=key):
-                put((handler, QueryReply(query, key), payload_of(query)))
+                def on_query(query, handler=handler, key=key):
+                    put((handler, QueryReply(query, key), payload_of(query)))
 
             declared.append(session.declare_queryable(key, zenoh.handlers.Callback(on_query, indirect=False)))
-        self.watchdog.start()
         return declared
 
-    def stop(self, join_s: float) -> None:
-        """Ends the env thread (after what is queued) and files the episode in progress."""
-        self._inbox.put(None)
-        self.thread.join(timeout=join_s)
-        if self.watchdog is not None:
-            self.watchdog.stop()
+    def file_recording(self) -> None:
+        """Files the episode in progress (at shutdown, once the env thread has ended)."""
         service = self.service
         if service is not None and service.recorder is not None:
             with service.state.lock:  # the env thread may still be finishing a step
@@ -209,7 +263,15 @@ class Instance:
             self.service.holder_gone(str(sample.key_expr).rsplit("/", 1)[-1])
 
 
-def _callback(handler, key: str):
+def threads_wanted(asked: str, env) -> str:
+    """`one` or `per-env`: what `--env-threads` asked for, `auto` resolved by the env's metadata."""
+    if asked != "auto":
+        return asked
+    hint = (getattr(env, "metadata", None) or {}).get("envserver_threads")
+    return hint if hint in ("one", "per-env") else "one"
+
+
+def _callback(handler, key: zenoh.KeyExpr):
     def on_query(query: zenoh.Query) -> None:
         guarded(handler, QueryReply(query, key), payload_of(query))
 

@@ -287,6 +287,45 @@ def decode(cls: type[Message], payload: bytes | None, max_bytes: int = DEFAULT_M
     return cls.from_wire(unpack(payload, max_bytes), raw=raw)
 
 
+def decode_step(payload: bytes | None, max_bytes: int = DEFAULT_MAX_REQUEST_BYTES) -> StepRequest:
+    """`decode(StepRequest, ...)` with the well-formed request checked in one pass; anything else
+    goes through the field-by-field checks, which word the refusal."""
+    value = unpack(payload, max_bytes)
+    v, lease, episode, t = value.get("v"), value.get("lease"), value.get("episode"), value.get("t")
+    if (
+        v == VERSION
+        and type(v) is int
+        and type(lease) is str
+        and type(episode) is int
+        and type(t) is int
+        and episode >= 0
+        and t >= 0
+        and "action" in value
+    ):
+        return StepRequest(v, lease, episode, t, value["action"])
+    return StepRequest.from_wire(value)
+
+
+def decode_step_batch(payload: bytes | None, max_bytes: int = DEFAULT_MAX_REQUEST_BYTES) -> StepBatchRequest:
+    """`decode(StepBatchRequest, ...)`, one pass over well-formed items as `decode_step` does."""
+    value = unpack(payload, max_bytes)
+    v, lease, steps = value.get("v"), value.get("lease"), value.get("steps")
+    if v == VERSION and type(v) is int and type(lease) is str and type(steps) is list:
+        items = []
+        for x in steps:
+            if type(x) is not dict:
+                break
+            i, episode, t = x.get("i"), x.get("episode"), x.get("t")
+            if not (type(i) is int and type(episode) is int and type(t) is int and "action" in x):
+                break
+            if i < 0 or episode < 0 or t < 0:
+                break
+            items.append(StepItem(i, episode, t, x["action"]))
+        else:
+            return StepBatchRequest(v, lease, items)
+    return StepBatchRequest.from_wire(value)
+
+
 def spec_hash(spec: EnvSpec) -> str:
     """SHA-256 (hex) of the canonical EnvSpec with `boot` = "" (§4): names an env across restarts."""
     wire = spec.to_wire()

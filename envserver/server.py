@@ -1,11 +1,13 @@
 """`envserver serve`: one env behind the keys of PROTOCOL.md §1, or N of them (§9), over Zenoh.
 
-Each env is an `Instance` (instance.py: its thread, state and keys). The main thread opens the
-session, declares every instance's keys and then the `alive` tokens (instances first, the batch
-prefix last), and on SIGINT/SIGTERM withdraws the tokens first. A vectorised server
-(`--num-envs N`) also answers `<prefix>/spec` (the common spec with `metadata.num_envs = N`) and
-`<prefix>/step_batch` (batch.py). Its instance `i` is seeded `--seed S` + i and records to
-`DIR/<i>/`; one `LeaseBook` gives a client one lease token for every instance it holds.
+Each env is an `Instance` (instance.py: its state and keys) made and served on an `EnvThread`.
+The main thread opens the session, declares every instance's keys and then the `alive` tokens
+(instances first, the batch prefix last), and on SIGINT/SIGTERM withdraws the tokens first. A
+vectorised server (`--num-envs N`) also answers `<prefix>/spec` (the common spec with
+`metadata.num_envs = N`) and `<prefix>/step_batch` (batch.py). Its instance `i` is seeded
+`--seed S` + i and records to `DIR/<i>/`; one `LeaseBook` gives a client one lease token for
+every instance it holds. Instance 0 is made first: with `--env-threads auto` its env's metadata
+decides whether the others share its thread or get their own.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import zenoh
 
 from envserver import protocol, zconf
 from envserver.batch import BatchStep
-from envserver.instance import Instance, QueryReply, ServeOptions, payload_of
+from envserver.instance import ENV_THREADS, EnvThread, Instance, QueryReply, ServeOptions, payload_of, threads_wanted
 from envserver.service import guarded
 from envserver.state import LeaseBook
 
@@ -48,6 +50,10 @@ class Server:
         n = opts.num_envs
         if n is not None and n < 1:
             raise ValueError(f"--num-envs {n}: serve at least one env")
+        if opts.env_threads not in ENV_THREADS:
+            raise ValueError(f"--env-threads {opts.env_threads!r}: one of {', '.join(ENV_THREADS)}")
+        self.threads: list[EnvThread] = []
+        self.env_threads: str | None = None  # "one" or "per-env" once instance 0 is made
         if n is None:
             self.instances = [Instance(opts, self.prefix, self.boot, opts.seed, opts.record, book)]
         else:
@@ -71,8 +77,7 @@ class Server:
     def run(self) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self._stop.set())
-        for instance in self.instances:
-            instance.start()
+        self._start_first()
         o = self.opts
         listen = o.listen if o.listen is not None else (None if o.zenoh_config else [zconf.DEFAULT_ENDPOINT])
         try:
@@ -87,13 +92,38 @@ class Server:
             if not session.is_closed():
                 session.close()
 
-    def _serve(self, session: zenoh.Session) -> int:
-        for instance in self.instances:
+    def _start_first(self) -> None:
+        first = EnvThread(f"env {self.instances[0].prefix}")
+        self.threads.append(first)
+        first.make(self.instances[0])
+
+    def _start_rest(self) -> BaseException | None:
+        """Makes instances 1 … N-1 once instance 0 is made; the first startup error, if any."""
+        if (error := self.instances[0].wait_ready()) is not None:
+            return error
+        self.env_threads = threads_wanted(self.opts.env_threads, self.instances[0].service.env)
+        for instance in self.instances[1:]:
+            if self.env_threads == "one":
+                self.threads[0].make(instance)
+            else:
+                thread = EnvThread(f"env {instance.prefix}")
+                self.threads.append(thread)
+                thread.make(instance)
+        for instance in self.instances[1:]:
             if (error := instance.wait_ready()) is not None:
-                log.error("could not start %s: %s", self.opts.env, error, exc_info=error)
-                self._shutdown([], [])
-                return 2
+                return error
+        return None
+
+    def _serve(self, session: zenoh.Session) -> int:
+        if (error := self._start_rest()) is not None:
+            log.error("could not start %s: %s", self.opts.env, error, exc_info=error)
+            self._shutdown([], [])
+            return 2
+        if len(self.instances) > 1:
+            log.info("env threads: %s (%d for %d instances)", self.env_threads, len(self.threads), len(self.instances))
         declared = [entity for instance in self.instances for entity in instance.declare(session)]
+        for thread in self.threads:
+            thread.watchdog.start()
         prefixes = [instance.prefix for instance in self.instances]
         if self.opts.num_envs is not None:
             declared += self._declare_batch(session)
@@ -106,7 +136,7 @@ class Server:
         log.info("serving %s (boot %s, spec %s)", what, self.boot, protocol.spec_hash(self.service.spec)[:12])
         print(f"envserver: serving {self.prefix} (boot {self.boot})", flush=True)
         while not self._stop.wait(0.5):
-            if not all(instance.thread.is_alive() for instance in self.instances):
+            if not all(thread.thread.is_alive() for thread in self.threads):
                 log.error("an env thread ended; shutting down")
                 break
         log.info("shutting down")
@@ -139,8 +169,10 @@ class Server:
         for entity in reversed(declared):
             entity.undeclare()
         join_s = max((i.service.spec.timeouts.step_s for i in self.instances if i.service), default=5.0)
+        for thread in self.threads:
+            thread.stop(max(join_s, 5.0))
         for instance in self.instances:
-            instance.stop(max(join_s, 5.0))
+            instance.file_recording()
 
 
 def serve(opts: ServeOptions) -> int:

@@ -28,12 +28,12 @@ import time
 import gymnasium
 import numpy as np
 
-from envserver import protocol, values
+from envserver import protocol
 from envserver.errors import Internal, NotReset, ProtocolError
 from envserver.recorder import Recorder
-from envserver.space_values import Decoder, Encoder
+from envserver.replies import ReplyWriter, info_wire
+from envserver.space_values import Decoded, Decoder, Encoder
 from envserver.state import State
-from envserver.values import Encoded
 from envserver.watchdog import Watchdog
 
 log = logging.getLogger("envserver")
@@ -58,9 +58,9 @@ class Service:
         self.max_bytes = max_request_bytes
         self._startup_seed = seed
         self._spec_bytes = protocol.encode(spec)
-        self._obs = Encoder(spec.observation_space)
+        self._writer = ReplyWriter(spec.observation_space)
         self._action_encoder = Encoder(spec.action_space)
-        self._action = Decoder(spec.action_space, "action", clip=spec.clip_actions)
+        self.action_decoder = Decoder(spec.action_space, "action", clip=spec.clip_actions)
         self._reset_s = spec.timeouts.reset_s
         self._step_s = spec.timeouts.step_s
         self._reset_late = f"reset took longer than the spec's reset_s = {self._reset_s} s; retry with the same rid"
@@ -124,8 +124,8 @@ class Service:
         result = obs = info = None
         try:
             obs, raw_info = self.env.reset(seed=seed, options=req.options)
-            info = self._info(raw_info, False, False, None)
-            result = protocol.encode(protocol.ResetReply(episode, 0, Encoded(self._obs(obs)), Encoded(info)))
+            info = info_wire(raw_info, False, False, None)
+            result = self._writer.reset(episode, 0, obs, self._writer.pack(info))
         finally:
             self.watchdog.clear()
             with self.state.lock:
@@ -135,21 +135,30 @@ class Service:
         reply.ok(result)
 
     def step(self, reply, payload: bytes | None) -> None:
-        self.step_request(reply, protocol.decode(protocol.StepRequest, payload, self.max_bytes))
+        req = protocol.decode_step(payload, self.max_bytes)
+        self.step_request(reply, req.lease, req.episode, req.t, req.action)
 
-    def step_request(self, reply, req: protocol.StepRequest) -> None:
-        """A decoded step, from `<prefix>/step` or an item of `step_batch`."""
+    def step_item(self, reply, item: tuple) -> None:
+        """An item of `step_batch`: `(lease, episode, t, action, decoded action or None)`."""
+        self.step_request(reply, *item)
+
+    def step_request(
+        self, reply, lease: str, episode: int, t: int, raw_action: object, decoded: Decoded | None = None
+    ) -> None:
+        """A decoded step, from `<prefix>/step` or an item of `step_batch`; `decoded` is the action
+        when its batch checked it already (`Decoder.many`: only an action accepted unchanged)."""
         started = time.monotonic()
-        with self.state.lock:
-            self.state.check_lease(req.lease, started)
-            cached = self.state.check_step(req.episode, req.t)
+        state = self.state
+        with state.lock:
+            state.check_lease(lease, started)
+            cached = state.check_step(episode, t)
             if cached is not None:
-                self.state.refresh(started)
+                state.refresh(started)
                 reply.ok(cached)
                 return
-            action = self._action(req.action)
-            generation = self.state.begin(started)
-        asked = (req.episode, req.t)
+            action = decoded if decoded is not None else self.action_decoder(raw_action)
+            generation = state.begin(started)
+        asked = (episode, t)
         self.watchdog.watch(reply, started + self._step_s, self._step_late)
         result = obs = info = None
         reward, terminated, truncated = 0.0, False, False
@@ -157,15 +166,17 @@ class Service:
             obs, reward, terminated, truncated, raw_info = self.env.step(action.value)
             reward, terminated, truncated = float(reward), bool(terminated), bool(truncated)
             applied = self._action_encoder(action.value) if action.clipped else None
-            info = self._info(raw_info, terminated, truncated, applied)
-            step_reply = protocol.StepReply(
-                req.episode, req.t + 1, Encoded(self._obs(obs)), reward, terminated, truncated, Encoded(info)
-            )
-            result = protocol.encode(step_reply)
+            writer = self._writer
+            if self.recorder is None:
+                info_bytes = writer.info(raw_info, terminated, truncated, applied)
+            else:  # the recorder keeps the wire form
+                info = info_wire(raw_info, terminated, truncated, applied)
+                info_bytes = writer.pack(info)
+            result = writer.step(episode, t + 1, obs, reward, terminated, truncated, info_bytes)
         finally:
             self.watchdog.clear()
-            with self.state.lock:
-                installed = self.state.finish_step(generation, asked, result, terminated or truncated, time.monotonic())
+            with state.lock:
+                installed = state.finish_step(generation, asked, result, terminated or truncated, time.monotonic())
                 if installed and self.recorder is not None:
                     self.recorder.add(action.value, obs, reward, terminated, truncated, info)
         reply.ok(result)
@@ -189,21 +200,6 @@ class Service:
             with self.state.lock:
                 self.recorder.abandon()
         self.env.close()
-
-    # -- helpers -------------------------------------------------------------------------------
-
-    @staticmethod
-    def _info(raw: object, terminated: bool, truncated: bool, applied: object) -> dict:
-        info = values.to_wire(raw) if isinstance(raw, dict) else {"info": values.to_wire(raw)}
-        if "is_success" in info:
-            info["is_success"] = bool(info["is_success"])
-        else:
-            info = {"is_success": False, **info}
-        if (terminated or truncated) and not isinstance(info.get("termination"), str):
-            info["termination"] = "terminated" if terminated else "time_limit"
-        if applied is not None:
-            info["applied_action"] = applied
-        return info
 
 
 def guarded(handler, reply, payload: bytes | None) -> None:

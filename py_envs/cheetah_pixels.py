@@ -44,6 +44,9 @@ class CheetahPixelsEnv(gym.Env):
         "render_modes": ["rgb_array"],
         "render_fps": 50,  # 2 control steps of 0.01 s per env step
         "envserver_timeouts": {"reset_s": 10.0, "step_s": 5.0},
+        # MuJoCo's physics and renderer release the GIL: served vectorised, each copy gets its own
+        # thread so copies render in parallel.
+        "envserver_threads": "per-env",
     }
 
     def __init__(

@@ -30,6 +30,9 @@ step(a)
     TimeLimit wrapper of the registration (10 steps).
 render()
     The current image.
+metadata
+    ``render_modes = ["rgb_array"]``, ``render_fps = 30``; with a delay set, also
+    ``envserver_threads = "per-env"`` (a vectorised server then gives each instance its own thread).
 """
 
 from __future__ import annotations
@@ -66,6 +69,10 @@ class MockEnv(gym.Env):
         self.raise_at_step = raise_at_step
         self.exit_after_steps = exit_after_steps
         self.render_mode = render_mode
+        if self.step_delay_s > 0 or self.reset_delay_s > 0:
+            # Its calls then wait as a robot's would: a vectorised server gives each instance its
+            # own thread, so they wait in parallel (envserver's --env-threads auto).
+            self.metadata = {**type(self).metadata, "envserver_threads": "per-env"}
         self.action_space = spaces.Box(-1.0, 1.0, (self.act_dim,), np.float32)
         self.observation_space = spaces.Dict(
             {

@@ -175,6 +175,8 @@ class BaxterInsertionEnv(gym.Env):
             **type(self).metadata,
             "envserver_timeouts": {"reset_s": backend.reset_timeout_s, "step_s": backend.step_timeout_s},
             "envserver_constraints": constraints(self.geometry),
+            # Its steps wait on a simulator or a robot: served vectorised, one thread per copy.
+            "envserver_threads": "per-env",
         }
         self.action_space = spaces.Box(-MAX_ACTION, MAX_ACTION, (6,), np.float32)
         entries = {
