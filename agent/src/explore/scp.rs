@@ -262,7 +262,14 @@ impl Scp {
                 if self.cfg.curvature {
                     sigma = curvature(&plan, &candidate, &grad, &g, sigma);
                 }
+                let gained = v - value;
                 (plan, value, grad, violation) = (candidate, v, g, cand_violation);
+                // Converged without another solve: a feasible step that the model predicted well
+                // gained less than the tolerance (the next prediction would be smaller still).
+                let small = self.cfg.tolerance * value.abs().max(1e-3);
+                if self.cfg.curvature && violation <= 0.0 && gained < small && ratio > 0.5 {
+                    break;
+                }
                 if ratio > 0.75 && t == 1.0 {
                     trust = (trust * 2.0).min(self.cfg.trust_max);
                 }
