@@ -29,7 +29,7 @@ fn bytes(p: PathBuf) -> Vec<u8> {
     std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
-/// Four recorded Mock episodes with 16×16 images.
+/// Four recorded Mock episodes with 32×32 images.
 fn record(dir: &Path) {
     let mut server =
         Server::start("py_envs/Mock-v0", &unique_key("det-rec"), &["--record", s(dir), "--env-kwargs", KWARGS]);
@@ -45,7 +45,8 @@ fn record(dir: &Path) {
     assert_eq!(server.terminate(), Some(0));
 }
 
-const KWARGS: &str = r#"{"image_shape": [16, 16]}"#;
+// 32×32: large enough that the first layer's products are split over threads when there are two.
+const KWARGS: &str = r#"{"image_shape": [32, 32]}"#;
 
 #[test]
 fn pretraining_and_training_write_the_same_bytes_whatever_the_thread_count() {

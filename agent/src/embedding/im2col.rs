@@ -234,8 +234,7 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// `dst = a · b` for a row-major `dst` with room for `m × n`, on one thread (so the order of
-/// every sum is fixed, whatever the thread count).
+/// `dst = a · b` for a row-major `dst` with room for `m × n`.
 ///
 /// # Safety
 /// `dst` must be valid for `a.rows × b.cols` writes and not alias `a` or `b`.
@@ -270,8 +269,20 @@ unsafe fn gemm_raw(dst: *mut f32, a: Mat, b: Mat, column_major: bool) {
         false,
         false,
         false,
-        gemm::Parallelism::None,
+        parallelism(m, n, k),
     );
+}
+
+/// candle's thread count (RAYON_NUM_THREADS) for products worth splitting. gemm splits the
+/// output into blocks and sums each element over k in the same order on any thread, so the
+/// result does not depend on the split (`tests/rust/determinism.rs` compares the bytes).
+fn parallelism(m: usize, n: usize, k: usize) -> gemm::Parallelism {
+    let threads = candle_core::utils::get_num_threads();
+    if threads > 1 && m * n * k >= 1 << 20 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    }
 }
 
 /// `dst = a · b`, `dst` row-major.
