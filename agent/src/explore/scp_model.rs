@@ -154,10 +154,10 @@ mod tests {
         let x: Vec<f64> = (0..p.n).map(|j| ((j * 7) % 5) as f64 - 2.0).collect();
         let mut quad = 0.0;
         for col in 0..p.n {
-            for idx in p.colptr[col]..p.colptr[col + 1] {
-                let row = p.rowval[idx];
+            let range = p.colptr[col]..p.colptr[col + 1];
+            for (&row, &v) in p.rowval[range.clone()].iter().zip(&values[range]) {
                 let both = if row == col { 1.0 } else { 2.0 };
-                quad += 0.5 * both * values[idx] * x[row] * x[col];
+                quad += 0.5 * both * v * x[row] * x[col];
             }
         }
         let mut want = 0.0;
