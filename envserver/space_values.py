@@ -273,87 +273,6 @@ class _FastBox:
         return Decoded(arr, leaf.check(arr, self.clip))
 
     def many(self, values: list) -> list[Decoded | None]:
-        """Each well-formed action inside the box, the batch's values checked together."""
-        out: list[Decoded | None] = [None] * len(values)
-        rows = [(k, data) for k, v in enumerate(values) if (data := self._data(v)) is not None]
-        if not rows or not self.size:
-            return out
-        joined = b"".join(d for _, d in rows)
-        leaf = self.leaf
-        if self.values_of is not None:
-            # The usual batch: every value finite and inside the one bound, checked as Python
-            # numbers in one pass; otherwise each action is checked on its own below.
-            vals = struct.unpack(f"<{len(rows) * self.size}{_STRUCT_CODES[self.name]}", joined)
-            good = (not leaf.is_float or all(map(math.isfinite, vals))) and (
-                not leaf.bounded or (self.lo <= min(vals) and max(vals) <= self.hi)
-            )
-            if not good:
-                return [self.one(v) if k in dict(rows) else None for k, v in enumerate(values)]
-        # One buffer for the batch: each action is a row view of it, writable, owned by no one else.
-        stacked = np.frombuffer(bytearray(joined), dtype=self.dt).reshape(len(rows), *self.shape)
-        if self.values_of is None:
-            flat = stacked.reshape(len(rows), self.size)
-            ok = np.isfinite(flat).all(axis=1) if leaf.is_float else np.ones(len(rows), bool)
-            if leaf.bounded:
-                ok &= (flat >= leaf.low.ravel()).all(axis=1) & (flat <= leaf.high.ravel()).all(axis=1)
-            verdicts = ok.tolist()
-        else:
-            verdicts = [True] * len(rows)
-        for (k, _), row, fine in zip(rows, stacked, verdicts, strict=True):
-            if fine:
-                out[k] = Decoded(row, False)
-        return out
-
-
-_STRUCT_CODES = {"uint8": "B", "int8": "b", "int32": "i", "int64": "q", "float32": "f", "float64": "d"}
-
-
-class _FastBox:
-    """The usual action, one float or int Box sent exactly as the space says, without the staging
-    of the general path. `one` and `many` answer None where that path must decide (it then
-    words the refusal, or clips)."""
-
-    def __init__(self, space: spaces.Box, name: str, what: str, clip: bool):
-        self.name, self.dt, self.shape = name, ndarray.DTYPES[name], tuple(space.shape)
-        self.shape_list, self.size = list(self.shape), math.prod(self.shape)
-        self.nbytes, self.flat = self.size * self.dt.itemsize, len(self.shape) == 1
-        self.leaf, self.clip = _BoxLeaf(space, what), clip
-        # A small box with one bound for every element is checked on the values as Python
-        # numbers (exact for every protocol dtype), read straight from the bytes.
-        self.values_of = None
-        if self.leaf.small and self.size and (self.leaf.uniform is not None or not self.leaf.bounded):
-            self.values_of = struct.Struct(f"<{self.size}{_STRUCT_CODES[name]}").unpack
-        self.lo, self.hi = self.leaf.uniform or (-math.inf, math.inf)
-
-    def _data(self, value: object) -> bytes | None:
-        """The data of an ndarray sent as the space says, else None."""
-        if type(value) is not dict:
-            return None
-        data, got = value.get("data"), value.get("shape")
-        if type(data) is not bytes or len(data) != self.nbytes or value.get("dtype") != self.name:
-            return None
-        if got != self.shape_list or not (type(got[0]) is int if self.flat else all(type(n) is int for n in got)):
-            return None
-        return data
-
-    def one(self, value: object) -> Decoded | None:
-        if (data := self._data(value)) is None:
-            return None
-        leaf = self.leaf
-        if self.values_of is not None:
-            vals = self.values_of(data)
-            if (not leaf.is_float or all(map(math.isfinite, vals))) and (
-                not leaf.bounded or (self.lo <= min(vals) and max(vals) <= self.hi)
-            ):
-                # Finite values of the dtype convert back exactly: the array the bytes hold.
-                arr = np.array(vals, dtype=self.dt)
-                return Decoded(arr if self.flat else arr.reshape(self.shape), False)
-        arr = np.frombuffer(bytearray(data), dtype=self.dt)  # writable, no second copy
-        if not self.flat:
-            arr = arr.reshape(self.shape)
-        return Decoded(arr, leaf.check(arr, self.clip))
-
-    def many(self, values: list) -> list[Decoded | None]:
         """Each well-formed action inside the box, checked with the others in one numpy pass."""
         out: list[Decoded | None] = [None] * len(values)
         rows = [(k, data) for k, v in enumerate(values) if (data := self._data(v)) is not None]
@@ -370,9 +289,6 @@ class _FastBox:
             if good:
                 out[k] = Decoded(row, False)
         return out
-
-
-_STRUCT_CODES = {"uint8": "B", "int8": "b", "int32": "i", "int64": "q", "float32": "f", "float64": "d"}
 
 
 def _fast_box(space: spaces.Space, what: str, clip: bool) -> _FastBox | None:
