@@ -28,6 +28,14 @@ pub enum Act {
 }
 
 impl Act {
+    /// Adds each channel's bias to its part of `y` (`[C, …]`, channel first), then activates.
+    fn apply_with_bias(self, y: &mut [f32], bias: &[f32]) {
+        for (part, b) in y.chunks_exact_mut(y.len() / bias.len()).zip(bias) {
+            part.iter_mut().for_each(|v| *v += b);
+        }
+        self.apply(y);
+    }
+
     fn apply(self, y: &mut [f32]) {
         match self {
             Act::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
@@ -104,10 +112,7 @@ impl CustomOp3 for ConvAct {
         let cols = im2col(self.g, x, [c, n, h, w]);
         let kk = c * k * k;
         let mut y = matmul(Mat::new(wt, co, kk), Mat::new(&cols, kk, n * ho * wo));
-        for (row, bias) in y.chunks_exact_mut(n * ho * wo).zip(b) {
-            row.iter_mut().for_each(|v| *v += bias);
-        }
-        self.act.apply(&mut y);
+        self.act.apply_with_bias(&mut y, b);
         *self.cols.lock().expect("not poisoned") = Some(cols);
         Ok((CpuStorage::F32(y), Shape::from((co, n, ho, wo))))
     }
@@ -174,10 +179,7 @@ impl CustomOp3 for DeconvAct {
         let mut cols = Scratch::new(ckk * n * h * w);
         matmul_into(&mut cols, Mat::new(wt, ci, ckk).t(), Mat::new(x, ci, n * h * w));
         let mut y = col2im(self.g, &cols, [co, n, oh, ow]);
-        for (plane, bias) in y.chunks_exact_mut(n * oh * ow).zip(b) {
-            plane.iter_mut().for_each(|v| *v += bias);
-        }
-        self.act.apply(&mut y);
+        self.act.apply_with_bias(&mut y, b);
         Ok((CpuStorage::F32(y), Shape::from((co, n, oh, ow))))
     }
 
