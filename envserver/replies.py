@@ -26,6 +26,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envserver import ndarray, values
+from envserver.space_values import array_form
 
 _F64 = struct.Struct(">d")
 _SMALL_UINT = [bytes((n,)) for n in range(128)]
@@ -70,13 +71,7 @@ def _writer(space: spaces.Space, what: str) -> Writer:
     # The checks and messages are space_values.Encoder's: an env value that cannot fit its space
     # fails the same way on either path.
     if isinstance(space, (spaces.Box, spaces.MultiDiscrete, spaces.MultiBinary)):
-        if isinstance(space, spaces.Box):
-            name = ndarray.dtype_name(space.dtype)
-        else:
-            name = "int64" if isinstance(space, spaces.MultiDiscrete) else "int8"
-        if name is None:
-            raise ValueError(f"{what}: dtype {space.dtype} has no protocol form")
-        dt, shape = ndarray.DTYPES[name], tuple(space.shape)
+        name, dt, shape = array_form(space, what)
         shape_list = list(shape)
         prefix = _leaf_prefix(name, shape_list, math.prod(shape) * dt.itemsize)
 

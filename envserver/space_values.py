@@ -41,15 +41,20 @@ class Encoder:
         return self._fn(value)
 
 
+def array_form(space: spaces.Box | spaces.MultiDiscrete | spaces.MultiBinary, what: str) -> tuple[str, np.dtype, tuple]:
+    """The protocol dtype name, numpy dtype and shape of an array space's values."""
+    if isinstance(space, spaces.Box):
+        name = ndarray.dtype_name(space.dtype)
+    else:
+        name = "int64" if isinstance(space, spaces.MultiDiscrete) else "int8"
+    if name is None:
+        raise ValueError(f"{what}: dtype {space.dtype} has no protocol form")
+    return name, ndarray.DTYPES[name], tuple(space.shape)
+
+
 def _encoder(space: spaces.Space, what: str) -> Callable[[object], object]:
     if isinstance(space, (spaces.Box, spaces.MultiDiscrete, spaces.MultiBinary)):
-        if isinstance(space, spaces.Box):
-            name = ndarray.dtype_name(space.dtype)
-        else:
-            name = "int64" if isinstance(space, spaces.MultiDiscrete) else "int8"
-        if name is None:
-            raise ValueError(f"{what}: dtype {space.dtype} has no protocol form")
-        dt, shape = ndarray.DTYPES[name], tuple(space.shape)
+        name, dt, shape = array_form(space, what)
         shape_list = list(shape)
 
         def array(value: object) -> dict:
