@@ -20,6 +20,8 @@ pub mod kinematics;
 pub mod nn;
 pub mod optim;
 pub mod pretrain;
+pub mod progress;
 pub mod replay;
 pub mod report;
+pub mod tfevents;
 pub mod train;

@@ -1,7 +1,8 @@
 //! A run's directory: `metrics.csv` (one row per episode), `run.json` (its [`RunConfig`]) and
 //! `checkpoint/`. [`RunDir::check`] decides whether a run may start or resume there, and
 //! [`RunDir::train`] runs the episodes, appending rows and writing checkpoints, so a killed run
-//! resumed with `--resume` ends as an uninterrupted one.
+//! resumed with `--resume` ends as an uninterrupted one. Every numeric column of each row also goes
+//! to a TensorBoard event file beside the CSV ([`crate::tfevents`]), which stays the source of truth.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -196,15 +197,17 @@ impl RunDir {
     pub fn train(&self, trainer: &mut Trainer, resume: bool) -> Result<(), TrainError> {
         let cfg = trainer.config().clone();
         self.write_config(&cfg)?;
-        let mut writer = match (self.checkpoint(), resume) {
+        let (mut writer, resumed_at) = match (self.checkpoint(), resume) {
             (Some(dir), true) => {
                 trainer.load_checkpoint(&dir)?;
                 let w = self.metrics_writer(Some(trainer.episodes_done()))?;
                 eprintln!("agent: resuming {} at episode {}", self.path.display(), trainer.episodes_done());
-                w
+                (w, Some(trainer.episodes_done()))
             }
-            _ => self.metrics_writer(None)?,
+            _ => (self.metrics_writer(None)?, None),
         };
+        let event_err = |e: crate::tfevents::EventError| file_err(&e.path, e.source);
+        let mut events = crate::tfevents::EventWriter::create(&self.path, resumed_at).map_err(event_err)?;
         let csv_path = self.metrics();
         let stored = serde_json::to_value(&cfg).expect("settings serialise");
         let ckpt_cfg = serde_json::json!({ "args": stored });
@@ -218,6 +221,10 @@ impl RunDir {
             let m = trainer.episode()?;
             writer.serialize(&m).map_err(|e| file_err(&csv_path, e))?;
             writer.flush().map_err(|e| file_err(&csv_path, e))?;
+            let scalars = crate::tfevents::numeric_fields(&m);
+            let scalars: Vec<(&str, f32)> =
+                scalars.iter().filter(|(k, _)| k != "episode").map(|(k, v)| (k.as_str(), *v)).collect();
+            events.scalars(m.episode, &scalars).map_err(event_err)?;
             let done = trainer.episodes_done();
             if done % cfg.checkpoint_every.max(1) == 0 || done == cfg.episodes {
                 trainer.save_checkpoint(&self.path, &ckpt_cfg)?;

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use agent::pretrain::{PretrainConfig, Stage};
+use agent::progress::Progress;
 use clap::Args;
 
 /// `agent pretrain`'s flags.
@@ -94,20 +95,14 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
     let steps: usize = recs.iter().map(|r| r.steps()).sum();
     println!("{} demonstrations, {steps} steps, from {}", recs.len(), a.demos.display());
     let bars = indicatif::MultiProgress::new();
-    let style = indicatif::ProgressStyle::with_template(
-        "{prefix:10} {bar:30} {pos}/{len} loss {msg} [{elapsed_precise}<{eta}]",
-    )
-    .expect("template");
-    let tcn_bar = bars.add(indicatif::ProgressBar::new(cfg.tcn_updates as u64).with_style(style.clone()));
-    tcn_bar.set_prefix("embedding");
-    let psi_bar = bars.add(indicatif::ProgressBar::new(cfg.psi_updates as u64).with_style(style));
-    psi_bar.set_prefix("Ψ");
+    let style =
+        indicatif::ProgressStyle::with_template("{prefix:10} {bar:30} {pos}/{len} {msg} [{elapsed_precise}<{eta}]")
+            .expect("template");
+    let tcn_bar = Progress::new(&bars, cfg.tcn_updates as u64, style.clone(), "embedding");
+    let psi_bar = Progress::new(&bars, cfg.psi_updates as u64, style, "Ψ");
     let report = |stage, k: usize, loss: f32| {
         let bar = if stage == Stage::Tcn { &tcn_bar } else { &psi_bar };
-        bar.set_position(k as u64 + 1);
-        if k % 10 == 0 {
-            bar.set_message(format!("{loss:.4}"));
-        }
+        bar.update(k as u64 + 1, || format!("loss {loss:.4}"));
     };
     let mut p = match reused {
         Some(tcn) => agent::pretrain::pretrain_psi(tcn, &recs, &cfg, &low, &high, |k, l| report(Stage::Psi, k, l)),
