@@ -92,10 +92,11 @@ impl Trainer {
                 let enc = Encoder::Image { key: p.cfg.image_key.clone(), tcn: Box::new(p.tcn), stack: p.cfg.stack };
                 (enc, Some(p.psi))
             }
-            None => (Encoder::Vector { key: cfg.obs_key.clone() }, None),
+            None => (Encoder::vector(cfg.obs_key.as_deref(), &spec.observation_space)?, None),
         };
         let encoder = encoder.unwrap_or(named);
         let latent = probe_latent(&encoder, &spec.observation_space)?;
+        eprintln!("agent: states: {}", encoder.describe(latent));
         let state = latent * encoder.stack();
         let ddpg_cfg = DdpgConfig {
             hidden: cfg.actor_hidden.clone(),
@@ -187,20 +188,34 @@ impl Trainer {
             Encoder::Image { key, tcn, stack } => {
                 crate::pretrain::demo_episodes(tcn, &recs, key.as_deref(), *stack, low, high).map_err(config_err)
             }
-            Encoder::Vector { key } => {
-                recs.iter().map(|rec| self.vector_demo(rec, key.as_deref()).map_err(|e| demo_err(rec, e))).collect()
+            Encoder::Vector { keys } => {
+                recs.iter().map(|rec| self.vector_demo(rec, keys).map_err(|e| demo_err(rec, e))).collect()
             }
         }
     }
 
     /// One recording with a vector observation: its `[T+1, d]` observations are the states.
-    fn vector_demo(&self, rec: &Recording, key: Option<&str>) -> Result<DemoEpisode, String> {
+    fn vector_demo(&self, rec: &Recording, keys: &[String]) -> Result<DemoEpisode, String> {
         let (state, m) = (self.psi.config().state(), self.psi.config().action);
         let t = rec.steps();
-        let obs = rec.obs(key).map_err(|e| e.to_string())?;
-        let values = obs.to_f32_vec();
-        if values.len() != (t + 1) * state {
-            return Err(format!("its observations {:?} are not {} states of {state} for {t} steps", obs.shape, t + 1));
+        let entries: Vec<Option<&str>> = match keys.is_empty() {
+            true => vec![None],
+            false => keys.iter().map(|k| Some(k.as_str())).collect(),
+        };
+        // Each entry is [T+1, ...]; a state joins the entries' rows of one step.
+        let mut rows: Vec<Vec<f32>> = vec![Vec::with_capacity(state); t + 1];
+        for key in entries {
+            let obs = rec.obs(key).map_err(|e| e.to_string())?;
+            let values = obs.to_f32_vec();
+            if values.len() % (t + 1) != 0 {
+                return Err(format!("its observations {:?} are not {} rows for {t} steps", obs.shape, t + 1));
+            }
+            for (row, chunk) in rows.iter_mut().zip(values.chunks_exact((values.len() / (t + 1)).max(1))) {
+                row.extend_from_slice(chunk);
+            }
+        }
+        if rows.iter().any(|r| r.len() != state) {
+            return Err(format!("its observations are not {} states of {state} for {t} steps", t + 1));
         }
         let raw = rec.array("action").map_err(|e| e.to_string())?.to_f64_vec();
         if raw.len() != t * m {
@@ -211,7 +226,7 @@ impl Trainer {
             Ok(rec.array(name).map_err(|e| e.to_string())?.to_f64_vec().last().is_some_and(|&v| v != 0.0))
         };
         Ok(DemoEpisode {
-            states: values.chunks_exact(state).map(<[f32]>::to_vec).collect(),
+            states: rows,
             actions: self.normalise_actions(&actions),
             rewards: rec.rewards().map_err(|e| e.to_string())?.into_iter().map(|r| r as f32).collect(),
             terminated: last("terminated")?,

@@ -181,8 +181,10 @@ pub struct RunConfig {
     /// L2 weight decay of Ψ's Adam during training.
     #[arg(long, default_value_t = 0.0)]
     pub psi_weight_decay: f64,
-    /// The observation entry holding a float vector used directly as the state (e.g. `state`);
-    /// without it and without --embedding, a box observation is used whole.
+    /// Observation entries used directly as the state, comma-separated and joined in that order
+    /// (e.g. `state`, or `position,velocity`). Without it and without --embedding, a box
+    /// observation is used whole, and a dict observation gives all its float box entries in the
+    /// spec's order (gymnasium sorts them), as `FlattenObservation` would.
     #[arg(long, conflicts_with = "embedding")]
     pub obs_key: Option<String>,
     /// A pretrained embedding (and Ψ) from `agent pretrain --out DIR`: states are its frozen
