@@ -1,5 +1,6 @@
-//! Server faults under training (issue 8): an env server killed with SIGKILL in the middle of an
-//! exploration episode, `agent train --reconnect`, and a restarted server.
+//! Server faults under training: an env server killed with SIGKILL in the middle of an
+//! exploration episode, `agent train --reconnect`, a restarted server, and steps that outlast the
+//! env's step timeout.
 
 mod common;
 
@@ -150,4 +151,41 @@ fn without_reconnect_a_killed_server_stops_the_run_with_a_hint() {
     assert!(!output.status.success());
     assert!(text.contains("is gone") && text.contains("--reconnect"), "{text}");
     std::fs::remove_dir_all(out).unwrap();
+}
+
+/// `agent train` against a Mock whose every step outlasts the server's step timeout.
+fn train_slow(key: &str, server: &Server, retries: &str, out: &std::path::Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_agent"))
+        .args(["train", "--env", key, "--connect", &server.endpoint, "--obs-key", "vec", "--episodes", "1"])
+        .args(["--iterations", "2", "--batch", "4", "--eval-episodes", "1", "--step-retries", retries, "--out"])
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_step_past_the_timeout_is_asked_for_again_and_a_bounded_count_stops_with_a_hint() {
+    let key = unique_key("slowstep");
+    // Each step takes 0.15 s against a 0.06 s timeout: answered `timeout` twice, then from the cache.
+    let server = Server::start(MOCK, &key, &["--env-kwargs", r#"{"step_delay_s": 0.15}"#, "--step-timeout", "0.06"]);
+    let out = std::env::temp_dir().join(format!("rlenv-slowstep-{}", agent::env::random_hex(6)));
+    let done = train_slow(&key, &server, "5", &out);
+    let text = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{text}");
+    assert!(text.contains("ran past the env's step timeout (0.06 s); asking for it again (1 of 5)"), "{text}");
+    assert!(!text.contains("(3 of 5)"), "a step waits at most 0.15 s, three timeouts: {text}");
+    let got = rows(&out.join("metrics.csv"));
+    assert_eq!(got.len(), 1);
+    // The Mock's episode is at most 10 steps, and each was taken once (t follows the cache's reply).
+    assert!((1..=10).contains(&got[0].env_steps), "{got:?}");
+    std::fs::remove_dir_all(&out).unwrap();
+
+    let done = train_slow(&key, &server, "0", &out);
+    let text = String::from_utf8_lossy(&done.stderr);
+    assert!(!done.status.success());
+    assert!(
+        text.contains("still running after 1 × the env's step timeout (0.06 s each); serve it with a larger"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
 }

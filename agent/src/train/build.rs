@@ -163,6 +163,7 @@ impl Trainer {
             session_start: Instant::now(),
             wall_at_start: 0.0,
             reconnect: None,
+            step_retries: 5,
             demo_transitions: 0,
         };
         if let Some(dir) = &cfg.demos {

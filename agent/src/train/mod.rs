@@ -187,6 +187,8 @@ pub struct Trainer {
     wall_at_start: f64,
     /// How long to wait for a lost env server ([`Trainer::set_reconnect`]).
     reconnect: Option<Duration>,
+    /// Repeats of a step answered `timeout` ([`Trainer::set_step_retries`]).
+    step_retries: u32,
     /// Demonstration transitions at the start of the buffer (behaviour cloning draws from them).
     demo_transitions: usize,
 }
@@ -438,7 +440,7 @@ impl Trainer {
         loop {
             let z = Tensor::from_vec(stack.state(), (1, self.psi.config().state()), &Device::Cpu)?;
             let a = self.ddpg.act(&z)?;
-            let step = self.env.step(self.wire(&a.flatten_all()?.to_vec1::<f32>()?))?;
+            let step = self.step_through_timeouts(&self.wire(&a.flatten_all()?.to_vec1::<f32>()?))?;
             each(self, &z, &a, &step)?;
             stack.push(self.encoder.latent(&step.obs)?);
             if step.terminated || step.truncated {

@@ -17,6 +17,10 @@
 //!   observation it led to, never arrived.
 //!
 //! An evaluation episode cut off by a restart is run again from its seed (it stores nothing).
+//!
+//! A step that runs past the env's `timeouts.step_s` is answered `timeout` while the server goes
+//! on stepping (PROTOCOL.md §8). The trainer asks for the same `(episode, t)` again, up to
+//! [`Trainer::set_step_retries`] times; the server answers the repeat from its step cache.
 
 use std::time::{Duration, Instant};
 
@@ -39,6 +43,12 @@ impl Trainer {
     /// with [`EnvError::ServerGone`] instead.
     pub fn set_reconnect(&mut self, wait: Option<Duration>) {
         self.reconnect = wait;
+    }
+
+    /// How many times a step answered `timeout` is asked for again before training stops (5 by
+    /// default).
+    pub fn set_step_retries(&mut self, n: u32) {
+        self.step_retries = n;
     }
 
     /// Waits for the server after `e` when `e` means it went away and `--reconnect` is on.
@@ -106,18 +116,53 @@ impl Trainer {
     pub(super) fn step_env(&mut self, action: &Value) -> Result<Option<StepReply>, TrainError> {
         let mut first = None;
         loop {
-            match self.env.step(action.clone()) {
+            match self.step_through_timeouts(action) {
                 Ok(s) => return Ok(Some(s)),
                 // The lease went between the check in `recover` and the repeated step.
-                Err(e) if first.is_some() && matches!(e.code(), Some(ErrorCode::NoLease | ErrorCode::NotReset)) => {
+                Err(TrainError::Env(e))
+                    if first.is_some() && matches!(e.code(), Some(ErrorCode::NoLease | ErrorCode::NotReset)) =>
+                {
                     return Ok(None)
                 }
-                Err(e) => match self.recover_within(&e, &mut first)? {
+                Err(TrainError::Env(e)) => match self.recover_within(&e, &mut first)? {
                     Recovery::Same => continue,
                     Recovery::Restarted => return Ok(None),
                     Recovery::Failed => return Err(e.into()),
                 },
+                Err(e) => return Err(e),
             }
         }
+    }
+
+    /// Steps with `action`, asking again for a step answered `timeout` (the server's step cache
+    /// answers the repeat once the step is done).
+    pub(super) fn step_through_timeouts(&mut self, action: &Value) -> Result<StepReply, TrainError> {
+        let mut slow = 0;
+        loop {
+            match self.env.step(action.clone()) {
+                Err(e) if e.code() == Some(ErrorCode::Timeout) => {
+                    slow += 1;
+                    self.slow_step(slow)?;
+                }
+                reply => return Ok(reply?),
+            }
+        }
+    }
+
+    /// The `n`-th `timeout` of one step in a row: goes on (the repeat waits on the same step) or,
+    /// past the retries, stops with what to change.
+    fn slow_step(&mut self, n: u32) -> Result<(), TrainError> {
+        let step_s = self.env.spec().timeouts.step_s;
+        let prefix = self.env.inner().prefix().to_owned();
+        if n > self.step_retries {
+            return Err(TrainError::Config(format!(
+                "a step of {prefix} was still running after {n} × the env's step timeout ({step_s} s each); serve it with a larger --step-timeout (or pass a larger --step-retries) and continue with --resume"
+            )));
+        }
+        eprintln!(
+            "agent: a step of {prefix} ran past the env's step timeout ({step_s} s); asking for it again ({n} of {})",
+            self.step_retries
+        );
+        Ok(())
     }
 }

@@ -31,6 +31,11 @@ pub struct TrainArgs {
     /// `interrupted`); without it the run stops and `--resume` continues it.
     #[arg(long, value_name = "SECONDS", value_parser = seconds)]
     pub reconnect: Option<f64>,
+    /// When a step runs past the env's step timeout, ask for it again up to N times: the server
+    /// keeps stepping and answers the repeat from its step cache, so nothing is stepped twice.
+    /// After N the run stops with a hint (raise the server's --step-timeout).
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    pub step_retries: u32,
 }
 
 /// A duration flag: finite seconds ≥ 0.
@@ -55,6 +60,7 @@ pub fn train(a: TrainArgs) -> Result<(), String> {
     let env = ZenohEnv::connect(&a.conn.env, a.conn.config()).map_err(|e| e.to_string())?;
     let mut trainer = Trainer::from_config(&a.run, env).map_err(|e| e.to_string())?;
     trainer.set_reconnect(a.reconnect.map(std::time::Duration::from_secs_f64));
+    trainer.set_step_retries(a.step_retries);
     dir.train(&mut trainer, a.resume).map_err(|e| e.to_string())?;
     println!("metrics: {}", dir.metrics().display());
     Ok(())
