@@ -339,7 +339,17 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(cli: Cli) -> Result<(), EnvError> {
+/// What `main` prints: an env's typed error, or a command's own message (which already says what
+/// to do; wrapping it as an env misuse would mislabel a typo in a config file).
+#[derive(Debug, thiserror::Error)]
+enum CliError {
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error("{0}")]
+    Command(String),
+}
+
+fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Spec { conn } => {
             let env = ZenohEnv::connect(&conn.env, conn.config())?;
@@ -347,12 +357,12 @@ fn run(cli: Cli) -> Result<(), EnvError> {
             println!("{}", serde_json::to_string_pretty(&value.to_json()).expect("json"));
         }
         Command::Random { conn, episodes, seed } => random_episodes(&conn, episodes, seed)?,
-        Command::Pretrain(args) => pretrain_cmd::pretrain(args).map_err(EnvError::Usage)?,
-        Command::Train(args) => train_cmd::train(*args).map_err(EnvError::Usage)?,
-        Command::Eval(args) => train_cmd::eval(args).map_err(EnvError::Usage)?,
-        Command::Diagnose(args) => diagnose_cmd::diagnose(args).map_err(EnvError::Usage)?,
-        Command::Experiment { file, resume } => experiment(&file, resume).map_err(EnvError::Usage)?,
-        Command::Plot(args) => plot(&args).map_err(EnvError::Usage)?,
+        Command::Pretrain(args) => pretrain_cmd::pretrain(args).map_err(CliError::Command)?,
+        Command::Train(args) => train_cmd::train(*args).map_err(CliError::Command)?,
+        Command::Eval(args) => train_cmd::eval(args).map_err(CliError::Command)?,
+        Command::Diagnose(args) => diagnose_cmd::diagnose(args).map_err(CliError::Command)?,
+        Command::Experiment { file, resume } => experiment(&file, resume).map_err(CliError::Command)?,
+        Command::Plot(args) => plot(&args).map_err(CliError::Command)?,
         Command::Bench { which: BenchCommand::Step { conn, echo_key, echo_connect, unix, steps, warmup, json } } => {
             let cfg = bench::StepBenchConfig {
                 env: conn.env.clone(),
@@ -398,11 +408,11 @@ fn run(cli: Cli) -> Result<(), EnvError> {
             // candle reads RAYON_NUM_THREADS whenever it splits work; set it before any tensor op.
             std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
             let cfg = bench::learn::LearnBenchConfig { iters, tcn_iters, ..Default::default() };
-            let candle = bench::learn::candle_rates(&cfg).map_err(|e| EnvError::Usage(format!("candle: {e}")))?;
+            let candle = bench::learn::candle_rates(&cfg).map_err(|e| CliError::Command(format!("candle: {e}")))?;
             let torch = match no_torch {
                 true => None,
                 false => Some(
-                    bench::learn::torch_rates(&torch_python, &torch_script, &cfg, threads).map_err(EnvError::Usage)?,
+                    bench::learn::torch_rates(&torch_python, &torch_script, &cfg, threads).map_err(CliError::Command)?,
                 ),
             };
             print!("{}", bench::learn::table(threads, &candle, torch.as_ref()));
@@ -420,7 +430,7 @@ fn run(cli: Cli) -> Result<(), EnvError> {
                 episodes: c.episodes,
                 explorers: c.explorers,
             };
-            let rows = bench::collect::run(&cfg).map_err(EnvError::Usage)?;
+            let rows = bench::collect::run(&cfg).map_err(CliError::Command)?;
             print!("{}", bench::collect::table(&cfg, &rows, c.markdown));
         }
         Command::Bench {
@@ -435,11 +445,11 @@ fn run(cli: Cli) -> Result<(), EnvError> {
                 None => bench::plan::box_only_spec(6),
             };
             let mut rows =
-                bench::plan::candle_rows(&spec, &horizons, calls).map_err(|e| EnvError::Usage(e.to_string()))?;
+                bench::plan::candle_rows(&spec, &horizons, calls).map_err(|e| CliError::Command(e.to_string()))?;
             if !no_torch {
                 let dir = std::env::temp_dir().join(format!("agent-bench-{}", std::process::id()));
                 let torch = bench::plan::torch_ms(&torch_python, &torch_script, &horizons, calls, &dir)
-                    .map_err(EnvError::Usage)?;
+                    .map_err(CliError::Command)?;
                 rows.iter_mut().for_each(|r| r.torch_ms = torch.get(&r.horizon).copied());
                 let _ = std::fs::remove_dir_all(dir);
             }
