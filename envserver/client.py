@@ -15,6 +15,8 @@ renders rgb arrays.
 
 Actions are cast to the action space's dtype before they are sent (a float64 policy output for a
 float32 box is the common case); shapes and values are the server's to check.
+
+`connect` takes one endpoint string or a list of them; anything else raises `BadEndpoint` at once.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import gymnasium
 
 from envserver import protocol
 from envserver.connection import DEFAULT_TIMEOUT_S, Connection
-from envserver.errors import NoReply, ProtocolError, ShapeMismatch, Timeout
+from envserver.errors import NoReply, ProtocolError, ShapeMismatch, Timeout, endpoint_list
 from envserver.space_values import Decoder, Encoder
 from envserver.values import Encoded
 
@@ -40,13 +42,14 @@ class RemoteEnv(gymnasium.Env):
     def __init__(
         self,
         prefix: str,
-        connect: list[str] | None = None,
+        connect: str | list[str] | None = None,
         client: str | None = None,
         zenoh_config: str | None = None,
         render_mode: str | None = None,
         retries: int = 2,
         wait_s: float = 10.0,
     ):
+        connect = endpoint_list(connect, "connect")  # before anything is opened that would need closing
         self.prefix = prefix
         self.client = client or f"py-{secrets.token_hex(6)}"
         self.retries = retries
