@@ -75,6 +75,10 @@ pub fn save(dir: &Path, nets: &[(&str, &Params)], meta: &Meta) -> Result<(), Che
 
 /// Reads `meta.json` alone.
 pub fn read_meta(dir: &Path) -> Result<Meta, CheckpointError> {
+    if !dir.is_dir() {
+        let message = "no such directory; an embedding comes from `agent pretrain --out DIR`, a run's checkpoint from `agent train --out DIR`";
+        return Err(CheckpointError::File { path: dir.into(), message: message.into() });
+    }
     let path = dir.join(META);
     let text = std::fs::read_to_string(&path)
         .map_err(|e| CheckpointError::File { path: path.clone(), message: e.to_string() })?;

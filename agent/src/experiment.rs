@@ -124,7 +124,7 @@ impl ExperimentConfig {
     pub fn load(path: &Path) -> Result<Self, ExperimentError> {
         let err = |message: String| ExperimentError::Config { path: path.display().to_string(), message };
         let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| err(crate::train::config::toml_error(&text, &e)))?;
         if cfg.seeds.is_empty() || cfg.methods.is_empty() || cfg.envs.is_empty() {
             return Err(err("needs at least one seed, one method and one env key".into()));
         }
@@ -433,9 +433,16 @@ fn run_one(r: &RunSpec, bin: &Path, key: &str, connect: &[String], resume: bool)
     })();
     match result {
         Ok(s) if s.success() => outcome("done".into()),
-        Ok(s) => outcome(format!("failed ({s})")),
+        Ok(s) => outcome(format!("failed ({s}): {}", last_error(&r.dir.join("log.txt")))),
         Err(e) => outcome(format!("failed ({e})")),
     }
+}
+
+/// The line a failed `agent train` ended its log with (its error), for the experiment's summary.
+fn last_error(log: &Path) -> String {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let line = text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("(empty log)");
+    line.strip_prefix("agent: ").unwrap_or(line).to_string()
 }
 
 #[cfg(test)]

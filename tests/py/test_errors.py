@@ -236,3 +236,56 @@ def test_agent_empty_demos_and_plot_directories_say_what_belongs_there(tmp_path)
     code, stderr = agent("pretrain", "--demos", str(tmp_path), "--out", str(tmp_path / "nets"))
     assert_one_clear_line(code, stderr, "no .npz in", "--record")
     assert_one_clear_line(*agent("plot", str(tmp_path)), "no runs with episodes", "metrics.csv")
+
+
+@needs_agent
+@pytest.mark.parametrize(
+    ("connect", "words"),
+    [
+        ("foo", ['endpoint "foo" is not PROTOCOL/ADDRESS', "tcp/127.0.0.1:7447"]),
+        ("tcp/127.0.0.1:notaport", ['"notaport" is not a port', "tcp/HOST:PORT"]),
+        ("bogus/1.2.3.4:5", ['no protocol "bogus"']),
+    ],
+)
+def test_agent_bad_endpoint_is_one_line_at_once(connect, words):
+    start = time.monotonic()
+    code, stderr = agent("spec", "--env", "rlenv/x", "--connect", connect, "--connect-timeout", "5")
+    assert_one_clear_line(code, stderr, *words)
+    assert "invalid use of the env" not in stderr
+    assert time.monotonic() - start < 3, "refused before waiting for a server"
+
+
+@needs_agent
+def test_agent_wildcard_key_and_malformed_toml_are_one_line(tmp_path):
+    assert_one_clear_line(*agent("spec", "--env", "rlenv/*"), 'env key "rlenv/*"', "without wildcards")
+    config = tmp_path / "train.toml"
+    config.write_text("episodes = 3\nhorizon = \n")
+    assert_one_clear_line(*agent("train", "--config", str(config)), "line 2, column 11", "train.toml")
+    experiment = tmp_path / "experiment.toml"
+    experiment.write_text("outt = 3\n")
+    assert_one_clear_line(*agent("experiment", str(experiment)), "line 1, column 1", "unknown field `outt`")
+
+
+@needs_agent
+def test_agent_missing_demos_and_embedding_say_how_to_make_them(serve, tmp_path):
+    served = serve(MOCK)
+    base = ["train", "--env", served.prefix, "--connect", served.endpoint, "--obs-key", "vec"]
+    code, stderr = agent(*base, "--demos", str(tmp_path / "none"), "--out", str(tmp_path / "a"))
+    assert code != 0 and f"no directory {tmp_path / 'none'}: record demonstrations" in stderr, stderr
+    code, stderr = agent(*base[:-2], "--embedding", str(tmp_path / "none"), "--out", str(tmp_path / "b"))
+    assert code != 0 and "no such directory; an embedding comes from `agent pretrain --out DIR`" in stderr, stderr
+
+
+@needs_agent
+def test_agent_run_of_another_env_or_a_damaged_checkpoint_says_what_to_do(serve, tmp_path):
+    mock, pendulum = serve(MOCK), serve("Pendulum-v1")
+    run = tmp_path / "run"
+    flags = ["--obs-key", "vec", "--episodes", "1", "--iterations", "2", "--out", str(run)]
+    code, stderr = agent("train", "--env", mock.prefix, "--connect", mock.endpoint, *flags)
+    assert code == 0, stderr
+    code, stderr = agent("eval", "--env", pendulum.prefix, "--connect", pendulum.endpoint, "--run", str(run))
+    assert_one_clear_line(code, stderr, f"the run in {run} was trained on env spec", "point --env at the env")
+    nets = run / "checkpoint" / "nets.safetensors"
+    nets.write_bytes(nets.read_bytes()[:100])
+    code, stderr = agent("eval", "--env", mock.prefix, "--connect", mock.endpoint, "--run", str(run))
+    assert_one_clear_line(code, stderr, "nets.safetensors cannot be read", "move its directory away")

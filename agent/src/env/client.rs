@@ -170,7 +170,12 @@ impl AsyncZenohEnv {
     pub async fn connect(prefix: &str, config: ClientConfig) -> Result<Self, EnvError> {
         let client_id = config.client_id.clone().unwrap_or_else(|| format!("agent-{}", random_hex(12)));
         if !valid_client_id(&client_id) {
-            return Err(EnvError::Usage(format!("client id {client_id:?} must match [A-Za-z0-9_.-]{{1,64}}")));
+            return Err(EnvError::Config(format!("client id {client_id:?} must match [A-Za-z0-9_.-]{{1,64}}")));
+        }
+        if prefix.is_empty() || prefix.split('/').any(|c| c.is_empty() || c.contains(['*', '$', '?', '#'])) {
+            return Err(EnvError::Config(format!(
+                "env key {prefix:?} must be non-empty key chunks without wildcards, like rlenv/pendulum (the server's --key)"
+            )));
         }
         let session = open_session(&config).await?;
         Self::on_session(session, prefix, client_id, config).await

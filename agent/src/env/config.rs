@@ -53,20 +53,71 @@ impl ClientConfig {
     pub fn zenoh(&self) -> Result<zenoh::Config, EnvError> {
         let text = match &self.zenoh_config {
             Some(path) => std::fs::read_to_string(path)
-                .map_err(|e| EnvError::Usage(format!("cannot read Zenoh config {}: {e}", path.display())))?,
+                .map_err(|e| EnvError::Config(format!("cannot read Zenoh config {}: {e}", path.display())))?,
             None => DEFAULT_ZENOH_CONFIG.to_owned(),
         };
         let mut config =
-            zenoh::Config::from_json5(&text).map_err(|e| EnvError::Usage(format!("bad Zenoh config: {e}")))?;
+            zenoh::Config::from_json5(&text).map_err(|e| EnvError::Config(format!("bad Zenoh config: {e}")))?;
         let custom = self.zenoh_config.is_some();
         for (key, endpoints) in [("connect/endpoints", &self.connect), ("listen/endpoints", &self.listen)] {
+            endpoints.iter().try_for_each(|e| check_endpoint(e).map_err(EnvError::Config))?;
             if !custom || !endpoints.is_empty() {
                 let json = serde_json::to_string(endpoints).expect("strings serialise");
                 config
                     .insert_json5(key, &json)
-                    .map_err(|e| EnvError::Usage(format!("bad endpoint in {endpoints:?}: {e}")))?;
+                    .map_err(|e| EnvError::Config(format!("bad endpoint in {endpoints:?}: {e}")))?;
             }
         }
         Ok(config)
+    }
+}
+
+/// Protocols of Zenoh endpoints whose address is `HOST:PORT`.
+const HOST_PORT: [&str; 5] = ["tcp", "tls", "udp", "quic", "ws"];
+/// Every protocol name Zenoh knows (its link crates), whether or not this build includes it.
+const PROTOCOLS: [&str; 10] =
+    ["tcp", "tls", "udp", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock", "unixsock-seqpacket"];
+
+/// Checks one endpoint's form, so that a typo is one line instead of Zenoh's parser message.
+pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
+    let example = "like tcp/127.0.0.1:7447";
+    let bare = endpoint.split(['?', '#']).next().unwrap_or_default();
+    let Some((protocol, address)) = bare.split_once('/') else {
+        return Err(format!("endpoint {endpoint:?} is not PROTOCOL/ADDRESS: write one {example}"));
+    };
+    if !PROTOCOLS.contains(&protocol) {
+        return Err(format!(
+            "endpoint {endpoint:?}: Zenoh has no protocol {protocol:?}; use one of {}",
+            PROTOCOLS.join(", ")
+        ));
+    }
+    if HOST_PORT.contains(&protocol) {
+        let Some((host, port)) = address.rsplit_once(':') else {
+            return Err(format!("endpoint {endpoint:?} has no port: write {protocol}/HOST:PORT, {example}"));
+        };
+        if host.is_empty() || port.parse::<u16>().is_err() {
+            return Err(format!("endpoint {endpoint:?}: {port:?} is not a port from 0 to 65535 after a host: write {protocol}/HOST:PORT, {example}"));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::check_endpoint;
+
+    #[test]
+    fn endpoints_are_checked_for_their_form() {
+        for ok in
+            ["tcp/127.0.0.1:7447", "tls/host.example:7447", "tcp/[::1]:0", "unixsock-stream//tmp/s", "tcp/a:1?x=y"]
+        {
+            assert_eq!(check_endpoint(ok), Ok(()), "{ok}");
+        }
+        let err = |e: &str| check_endpoint(e).unwrap_err();
+        assert!(err("foo").contains("is not PROTOCOL/ADDRESS"));
+        assert!(err("bogus/1.2.3.4:5").contains("no protocol \"bogus\""));
+        assert!(err("tcp/127.0.0.1").contains("has no port"));
+        assert!(err("tcp/127.0.0.1:notaport").contains("\"notaport\" is not a port"));
+        assert!(err("tcp/127.0.0.1:70000").contains("is not a port"));
     }
 }

@@ -144,6 +144,10 @@ pub enum EnvError {
     /// The caller passed something the spec does not allow.
     #[error("invalid use of the env: {0}")]
     Usage(String),
+    /// The client's own settings are wrong (an endpoint, the env key, the Zenoh config file):
+    /// the message says which and what to write instead.
+    #[error("{0}")]
+    Config(String),
     /// The server speaks another protocol version.
     #[error("env server speaks protocol v{server}, this agent speaks v{client}; upgrade the older side")]
     Version {

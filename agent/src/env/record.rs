@@ -20,6 +20,12 @@ pub enum RecordError {
         /// The cause.
         source: std::io::Error,
     },
+    /// The demonstrations' directory does not exist.
+    #[error("no directory {dir}: record demonstrations with `envserver serve ENV --record {dir}` (or `python -m py_envs.baxter.collect --out {dir}`), or `envserver import` a Minari dataset into it")]
+    NoDir {
+        /// The directory.
+        dir: PathBuf,
+    },
     /// The file is not a zip archive of `.npy` arrays.
     #[error("{path} is not an .npz archive: {message}")]
     Format {
@@ -85,6 +91,9 @@ impl Recording {
     /// Every `.npz` file in `dir`, sorted by name.
     pub fn list(dir: impl AsRef<Path>) -> Result<Vec<PathBuf>, RecordError> {
         let dir = dir.as_ref();
+        if !dir.is_dir() {
+            return Err(RecordError::NoDir { dir: dir.to_path_buf() });
+        }
         let io = |source| RecordError::Io { path: dir.to_path_buf(), source };
         let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(io)?

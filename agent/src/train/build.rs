@@ -96,7 +96,9 @@ impl Trainer {
         };
         let encoder = encoder.unwrap_or(named);
         let latent = probe_latent(&encoder, &spec.observation_space)?;
-        eprintln!("agent: states: {}", encoder.describe(latent));
+        if !restoring {
+            eprintln!("agent: states: {}", encoder.describe(latent));
+        }
         let state = latent * encoder.stack();
         let ddpg_cfg = DdpgConfig {
             hidden: cfg.actor_hidden.clone(),

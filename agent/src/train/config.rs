@@ -259,6 +259,20 @@ pub enum RunConfigError {
     Value(String),
 }
 
+/// A TOML parse error on one line, with where it is (the error's own text draws the line and a
+/// caret over several).
+pub fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    match e.span() {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before.len() - before.rfind('\n').map_or(0, |n| n + 1) + 1;
+            format!("line {line}, column {column}: {}", e.message().trim_end())
+        }
+        None => e.message().trim_end().to_string(),
+    }
+}
+
 /// The command-line words of a TOML table for the flags of `cmd`: `key = value` becomes
 /// `--key value` (`_` read as `-`), a switch `key = true` becomes `--key`, a list is one
 /// comma-separated value for a flag with a `,` delimiter and one flag per item otherwise.

@@ -42,6 +42,21 @@ fn file_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
     TrainError::Checkpoint(format!("checkpoint {}: {e}", path.display()))
 }
 
+/// A checkpoint file that cannot be read back, with what to do about it.
+fn read_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
+    TrainError::Checkpoint(format!(
+        "checkpoint file {} cannot be read ({e}); it is damaged or incomplete: restore it, or move its directory away to start the run over",
+        path.display()
+    ))
+}
+
+fn nets_err(e: checkpoint::CheckpointError) -> TrainError {
+    match e {
+        checkpoint::CheckpointError::File { path, message } => read_err(&path, message),
+        e => TrainError::Checkpoint(e.to_string()),
+    }
+}
+
 impl Trainer {
     /// Writes the run's checkpoint into `out/checkpoint`, replacing the previous one atomically.
     /// `config` (the run's settings as the caller knows them) is stored in the metadata.
@@ -89,22 +104,20 @@ impl Trainer {
     pub fn load_checkpoint(&mut self, dir: &Path) -> Result<serde_json::Value, TrainError> {
         let mut nets: Vec<(&str, &crate::nn::Params)> = self.ddpg.networks().to_vec();
         nets.push(("psi.", self.psi.params()));
-        let meta =
-            checkpoint::load(dir, &nets, &self.env.spec().hash()).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        let meta = checkpoint::load(dir, &nets, &self.env.spec().hash()).map_err(nets_err)?;
         let path = dir.join(OPTIM);
-        let optim = candle_core::safetensors::load(&path, &candle_core::Device::Cpu).map_err(|e| file_err(&path, e))?;
+        let optim = candle_core::safetensors::load(&path, &candle_core::Device::Cpu).map_err(|e| read_err(&path, e))?;
         for (prefix, opt) in self.ddpg.optimisers_mut() {
-            opt.import(&optim, prefix).map_err(|e| file_err(&path, e))?;
+            opt.import(&optim, prefix).map_err(|e| read_err(&path, e))?;
         }
-        self.psi.optimiser_mut().import(&optim, "adam.psi.").map_err(|e| file_err(&path, e))?;
+        self.psi.optimiser_mut().import(&optim, "adam.psi.").map_err(|e| read_err(&path, e))?;
         let (state, action) = (self.psi.config().state(), self.psi.config().action);
-        self.replay =
-            Replay::load(&dir.join(REPLAY), state, action).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        self.replay = Replay::load(&dir.join(REPLAY), state, action).map_err(|e| read_err(&dir.join(REPLAY), e))?;
         self.replay.set_truncation_terminal(self.cfg.time_limit_terminal);
         self.replay.set_n_step(self.cfg.n_step as usize, self.cfg.gamma);
         let path = dir.join(STATE);
-        let text = std::fs::read_to_string(&path).map_err(|e| file_err(&path, e))?;
-        let st: State = serde_json::from_str(&text).map_err(|e| file_err(&path, e))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| read_err(&path, e))?;
+        let st: State = serde_json::from_str(&text).map_err(|e| read_err(&path, e))?;
         if st.explorer != self.explorer.name() {
             return Err(TrainError::Checkpoint(format!(
                 "checkpoint {} was made with explorer {}, this run uses {}; resume with the same flags",
@@ -124,10 +137,10 @@ impl Trainer {
     pub fn load_policy(&mut self, dir: &Path) -> Result<(), TrainError> {
         let mut nets: Vec<(&str, &crate::nn::Params)> = self.ddpg.networks().to_vec();
         nets.push(("psi.", self.psi.params()));
-        checkpoint::load(dir, &nets, &self.env.spec().hash()).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        checkpoint::load(dir, &nets, &self.env.spec().hash()).map_err(nets_err)?;
         let path = dir.join(STATE);
-        let text = std::fs::read_to_string(&path).map_err(|e| file_err(&path, e))?;
-        let st: State = serde_json::from_str(&text).map_err(|e| file_err(&path, e))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| read_err(&path, e))?;
+        let st: State = serde_json::from_str(&text).map_err(|e| read_err(&path, e))?;
         self.progress = st.progress;
         Ok(())
     }

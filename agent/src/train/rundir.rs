@@ -59,6 +59,16 @@ pub enum RunDirError {
         /// The directory.
         dir: PathBuf,
     },
+    /// The env serves another spec than the run's checkpoint was made for.
+    #[error("the run in {dir} was trained on env spec {found:.12}, but this env serves spec {want:.12}; point --env at the env the run was trained on")]
+    OtherEnv {
+        /// The directory.
+        dir: PathBuf,
+        /// The checkpoint's spec hash.
+        found: String,
+        /// The env's.
+        want: String,
+    },
     /// A file could not be read or written.
     #[error("{path}: {message}")]
     File {
@@ -133,6 +143,21 @@ impl RunDir {
             return Err(RunDirError::Differs { dir: self.path.clone(), json: self.run_json() });
         }
         Ok(())
+    }
+
+    /// Refuses an env whose spec is not the one the run's checkpoint was made for. Call it before
+    /// building the trainer from the run's settings, which would fail on the first entry that
+    /// differs, without saying why.
+    pub fn check_spec(&self, spec_sha256: &str) -> Result<(), RunDirError> {
+        let Some(meta) = self.checkpoint().and_then(|dir| crate::checkpoint::read_meta(&dir).ok()) else {
+            return Ok(()); // none yet, or damaged: loading it says so
+        };
+        match meta.spec_sha256 == spec_sha256 {
+            true => Ok(()),
+            false => {
+                Err(RunDirError::OtherEnv { dir: self.path.clone(), found: meta.spec_sha256, want: spec_sha256.into() })
+            }
+        }
     }
 
     /// Stores `cfg` as run.json (creating the directory).

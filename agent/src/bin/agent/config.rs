@@ -67,8 +67,9 @@ fn flags_of(cmd: &clap::Command, path: &Path, command: &str) -> Result<Vec<Strin
     let p = path.display().to_string();
     let text =
         std::fs::read_to_string(path).map_err(|e| ConfigError::File { path: p.clone(), message: e.to_string() })?;
-    let table: toml::Table =
-        text.parse().map_err(|e| ConfigError::File { path: p.clone(), message: format!("{e}") })?;
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e| ConfigError::File { path: p.clone(), message: agent::train::config::toml_error(&text, &e) })?;
     agent::train::config::toml_flags(cmd, &table, &["config"]).map_err(|e| match e {
         agent::train::RunConfigError::Unknown(key) => {
             ConfigError::Unknown { path: p, key, command: command.to_owned() }

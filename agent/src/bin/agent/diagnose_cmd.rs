@@ -44,6 +44,7 @@ pub fn diagnose(d: DiagnoseArgs) -> Result<(), String> {
     let dir =
         run.checkpoint().ok_or_else(|| format!("{} has no checkpoint yet; nothing to diagnose", d.run.display()))?;
     let env = ZenohEnv::connect(&d.conn.env, d.conn.config()).map_err(|e| e.to_string())?;
+    run.check_spec(&env.spec().hash()).map_err(|e| e.to_string())?;
     let mut trainer = Trainer::for_checkpoint(&a, env).map_err(|e| e.to_string())?;
     trainer.load_checkpoint(&dir).map_err(|e| e.to_string())?;
     let r = trainer.diagnose(d.replay_episodes, d.k).map_err(|e| e.to_string())?;

@@ -412,7 +412,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
             let torch = match no_torch {
                 true => None,
                 false => Some(
-                    bench::learn::torch_rates(&torch_python, &torch_script, &cfg, threads).map_err(CliError::Command)?,
+                    bench::learn::torch_rates(&torch_python, &torch_script, &cfg, threads)
+                        .map_err(CliError::Command)?,
                 ),
             };
             print!("{}", bench::learn::table(threads, &candle, torch.as_ref()));

@@ -57,7 +57,13 @@ pub fn train(a: TrainArgs) -> Result<(), String> {
     set_threads(a.threads);
     let dir = RunDir::new(&a.run.out);
     dir.check(&a.run, a.resume).map_err(|e| e.to_string())?;
+    if a.resume && dir.checkpoint().is_none() && dir.rows() == 0 {
+        eprintln!("agent: --resume: {} holds no run yet; starting a new one", dir.path.display());
+    }
     let env = ZenohEnv::connect(&a.conn.env, a.conn.config()).map_err(|e| e.to_string())?;
+    if a.resume {
+        dir.check_spec(&env.spec().hash()).map_err(|e| e.to_string())?;
+    }
     let mut trainer = Trainer::from_config(&a.run, env).map_err(|e| e.to_string())?;
     trainer.set_reconnect(a.reconnect.map(std::time::Duration::from_secs_f64));
     trainer.set_step_retries(a.step_retries);
@@ -96,6 +102,7 @@ pub fn eval(e: EvalArgs) -> Result<(), String> {
         format!("{} has no checkpoint yet; train longer or lower --checkpoint-every", e.run.display())
     })?;
     let env = ZenohEnv::connect(&e.conn.env, e.conn.config()).map_err(|err| err.to_string())?;
+    run.check_spec(&env.spec().hash()).map_err(|err| err.to_string())?;
     let mut trainer = Trainer::for_checkpoint(&a, env).map_err(|err| err.to_string())?;
     trainer.load_policy(&dir).map_err(|err| err.to_string())?;
     let (mut total, mut successes) = (0.0, 0);
