@@ -18,7 +18,6 @@ and 4 of them together and in turn.
 
 from __future__ import annotations
 
-import argparse
 import json
 import secrets
 import statistics
@@ -29,6 +28,7 @@ import gymnasium
 import numpy as np
 
 from envserver import procs, protocol
+from envserver.cliargs import Parser, positive, seconds, sizes_list
 from envserver.connection import Connection
 
 SIZES = (1, 4, 16, 64)
@@ -133,19 +133,16 @@ def render(rows: list[list[str]], markdown: bool, header: list[str] = HEADER) ->
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="envserver bench batch", description=__doc__.split("\n\n")[0])
+    p = Parser(prog="envserver bench batch", description=__doc__.split("\n\n")[0])
     p.add_argument("--agent", required=True, metavar="PATH", help="the Rust agent binary (target/release/agent)")
-    p.add_argument("--sizes", default=",".join(map(str, SIZES)), metavar="N,N,…", help="batch sizes (1,4,16,64)")
-    p.add_argument("--batches", type=int, default=500, metavar="K", help="timed batches per measurement (500)")
+    p.add_argument("--sizes", type=sizes_list, default=SIZES, metavar="N,N,…", help="batch sizes (1,4,16,64)")
+    p.add_argument("--batches", type=positive, default=500, metavar="K", help="timed batches per measurement (500)")
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
     p.add_argument(
         "--env-threads", choices=("auto", "one", "per-env"), default="auto", help="the server's --env-threads (auto)"
     )
     args = p.parse_args(argv)
-    sizes = [int(s) for s in args.sizes.split(",")]
-    if any(n < 1 for n in sizes):
-        p.error("--sizes: every N must be at least 1")
-    rows = [row(measure(args.agent, n, args.batches, args.env_threads)) for n in sizes]
+    rows = [row(measure(args.agent, n, args.batches, args.env_threads)) for n in args.sizes]
     print(render(rows, args.markdown))
     return 0
 
@@ -154,10 +151,10 @@ FLEET_HEADER = ["servers", "together steps/s", "in turn steps/s", "together vs 1
 
 
 def fleet_main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="envserver bench fleet", description="Transitions/s from 1, 2, 4 servers at once.")
+    p = Parser(prog="envserver bench fleet", description="Transitions/s from 1, 2, 4 servers at once.")
     p.add_argument("--agent", required=True, metavar="PATH", help="the Rust agent binary (target/release/agent)")
-    p.add_argument("--step-delay", type=float, default=0.002, metavar="S", help="seconds per Mock step (0.002)")
-    p.add_argument("--steps", type=int, default=300, metavar="K", help="timed steps per server per size (300)")
+    p.add_argument("--step-delay", type=seconds, default=0.002, metavar="S", help="seconds per Mock step (0.002)")
+    p.add_argument("--steps", type=positive, default=300, metavar="K", help="timed steps per server per size (300)")
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
     args = p.parse_args(argv)
     servers, keys, eps = [], [], []

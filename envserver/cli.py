@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import errno
-import json
 import logging
-import math
 import os
 import socket
 import sys
@@ -15,64 +13,8 @@ from pathlib import Path
 import zenoh
 
 from envserver import errors, protocol, zconf
+from envserver.cliargs import Parser, count, json_map, positive, seconds, seed
 from envserver.errors import UsageError
-
-
-def _json_map(text: str) -> dict:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not JSON ({exc.msg}, column {exc.colno}); give an object, like '{{\"level\": 3}}'"
-        ) from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError("must be a JSON object, like '{\"image_shape\": [64, 64]}'")
-    return value
-
-
-def seconds(text: str) -> float:
-    """A duration flag: finite and >= 0, as PROTOCOL.md §4 and §7 require of timeouts and ttl_s."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"{text} s: give a finite number of seconds >= 0")
-    return value
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value}: give at least 1")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value}: give 0 or more")
-    return value
-
-
-def _seed(text: str) -> int:
-    value = _count(text)
-    if value >= 2**64:
-        raise argparse.ArgumentTypeError(f"{value}: seeds are unsigned 64-bit (PROTOCOL.md), below 2**64")
-    return value
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with its error on one line: the usage block it prints first buries the line that matters."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see `python -m {self.prog} --help`)\n")
 
 
 def _add_zenoh(p: argparse.ArgumentParser, listen_help: str) -> None:
@@ -86,7 +28,7 @@ def _add_zenoh(p: argparse.ArgumentParser, listen_help: str) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
-    top = _Parser(
+    top = Parser(
         prog="envserver",
         description="Serve gymnasium envs over Zenoh (rlenv protocol v1).",
         epilog="`envserver export DIR --minari ID` and `envserver import ID --out DIR` convert recordings to and "
@@ -98,17 +40,17 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("env", metavar="ENV", help="a Gymnasium id (Pendulum-v1, py_envs/Mock-v0) or module:Class")
     s.add_argument("--key", required=True, metavar="PREFIX", help="key prefix to serve under, like rlenv/pendulum")
     _add_zenoh(s, f"Zenoh endpoint(s) to listen on (repeatable; default {zconf.DEFAULT_ENDPOINT})")
-    s.add_argument("--seed", type=_seed, metavar="S", help="seed of the first reset when its request has no seed")
+    s.add_argument("--seed", type=seed, metavar="S", help="seed of the first reset when its request has no seed")
     s.add_argument("--record", metavar="DIR", help="write every episode to DIR/episode_<boot>_<episode>.npz")
-    s.add_argument("--env-kwargs", type=_json_map, default={}, metavar="JSON", help="keyword arguments for the env")
-    s.add_argument("--max-episode-steps", type=_positive, metavar="N", help="truncate episodes after N steps")
+    s.add_argument("--env-kwargs", type=json_map, default={}, metavar="JSON", help="keyword arguments for the env")
+    s.add_argument("--max-episode-steps", type=positive, metavar="N", help="truncate episodes after N steps")
     s.add_argument("--lease-ttl", type=seconds, default=10.0, metavar="S", help="lease time-to-live in seconds (10)")
     s.add_argument("--reset-timeout", type=seconds, metavar="S", help="bound on one reset (default: env's, else 30 s)")
     s.add_argument("--step-timeout", type=seconds, metavar="S", help="bound on one step (default: env's, else 10 s)")
     s.add_argument("--clip-actions", action="store_true", help="clip out-of-box actions instead of refusing them")
     s.add_argument(
         "--num-envs",
-        type=_positive,
+        type=positive,
         metavar="N",
         help="serve N copies at PREFIX/<i> (i = 0 … N-1) plus PREFIX/step_batch, N steps in one query "
         "(instance i is seeded S + i and records to DIR/<i>)",
@@ -123,7 +65,7 @@ def parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--max-request-bytes",
-        type=_positive,
+        type=positive,
         default=protocol.DEFAULT_MAX_REQUEST_BYTES,
         metavar="N",
         help="refuse larger requests with bad_request (16 MiB)",
@@ -131,7 +73,7 @@ def parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("echo", help="a bare request/reply server, the benchmark's baseline")
     e.add_argument("--key", default="rlbench/echo", help="Zenoh key to answer on (rlbench/echo)")
-    e.add_argument("--reply-bytes", type=_count, required=True, metavar="N", help="size of every reply")
+    e.add_argument("--reply-bytes", type=count, required=True, metavar="N", help="size of every reply")
     _add_zenoh(e, f"Zenoh endpoint(s) to listen on (repeatable; default {zconf.DEFAULT_ENDPOINT})")
     e.add_argument("--unix", metavar="PATH", help="also answer on this Unix socket (4-byte LE length framing)")
 
@@ -152,7 +94,7 @@ def parser() -> argparse.ArgumentParser:
         "(see `python -m envserver bench all --help`).",
     )
     b.add_argument("what", help="`step`, `batch`, `fleet`, `peers` (see `bench batch --help`), an env id, or `all`")
-    b.add_argument("--steps", type=_positive, default=2000, metavar="N", help="round trips per measurement (2000)")
+    b.add_argument("--steps", type=positive, default=2000, metavar="N", help="round trips per measurement (2000)")
     b.add_argument("--agent", metavar="PATH", help="the Rust agent binary, to measure its client too")
     b.add_argument("--markdown", action="store_true", help="print the table as Markdown")
     return top

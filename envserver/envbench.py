@@ -16,14 +16,14 @@ The goals (issue 3, on a 2-core machine with software rendering): cheetah's 64×
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import sys
 import time
 
 import gymnasium
 import numpy as np
+
+from envserver.cliargs import Parser, count, json_map, positive, seed
 
 # (label, env id, kwargs, goal: (what, limit in ms))
 STANDARD = (
@@ -121,12 +121,12 @@ def _table(rows: list[tuple[str, dict, object]], markdown: bool) -> str:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="envserver bench", description="Time an env's steps and renders in-process.")
+    p = Parser(prog="envserver bench", description="Time an env's steps and renders in-process.")
     p.add_argument("env", metavar="ENV", help="a Gymnasium id, or `all` for the paper's envs in each setting")
-    p.add_argument("--env-kwargs", type=json.loads, default={}, metavar="JSON", help="keyword arguments for ENV")
-    p.add_argument("--steps", type=int, default=300, metavar="N", help="timed steps per env (300)")
-    p.add_argument("--renders", type=int, default=200, metavar="N", help="timed renders per env (200)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env-kwargs", type=json_map, default={}, metavar="JSON", help="keyword arguments for ENV")
+    p.add_argument("--steps", type=positive, default=300, metavar="N", help="timed steps per env (300)")
+    p.add_argument("--renders", type=count, default=200, metavar="N", help="timed renders per env (200)")
+    p.add_argument("--seed", type=seed, default=0, metavar="S", help="seed of the first reset (0)")
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
     args = p.parse_args(argv)
     plan = STANDARD if args.env == "all" else ((args.env, args.env, args.env_kwargs, None),)

@@ -18,7 +18,6 @@ the rest still runs.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import gc
 import json
@@ -31,6 +30,7 @@ import numpy as np
 
 from envserver import envload, procs
 from envserver.bench import ROUNDS, WARMUP, _time, stats
+from envserver.cliargs import Parser, positive
 from envserver.client import RemoteEnv
 
 IMAGE = (64, 64)
@@ -261,8 +261,8 @@ def main(argv: list[str]) -> int:
         return serve_dm_env_rpc()
     from envserver.batchbench import render
 
-    p = argparse.ArgumentParser(prog="envserver bench peers", description=__doc__.split("\n\n")[0])
-    p.add_argument("--steps", type=int, default=2000, metavar="N", help="timed steps per peer (2000)")
+    p = Parser(prog="envserver bench peers", description=__doc__.split("\n\n")[0])
+    p.add_argument("--steps", type=positive, default=2000, metavar="N", help="timed steps per peer (2000)")
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
     args = p.parse_args(argv)
     start = time.monotonic()

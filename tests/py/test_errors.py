@@ -151,6 +151,10 @@ CASES = {
     "bench batch agent missing": (["bench", "batch", "--agent=/nonexistent/agent"], ["make build-agent"]),
     "bench unregistered env": (["bench", "NoSuchEnv-v0"], ["NoSuchEnv"]),
     "bench steps 0": (["bench", "step", "--steps", "0"], ["at least 1"]),
+    "bench batch sizes": (["bench", "batch", "--agent", sys.executable, "--sizes", "4,a"], ["'a'", "whole number"]),
+    "bench peers steps": (["bench", "peers", "--steps", "x"], ["'x'", "bench peers --help"]),
+    "bench env kwargs": (["bench", "Pendulum-v1", "--env-kwargs", "{bad"], ["not JSON"]),
+    "bench fleet steps": (["bench", "fleet", "--agent", sys.executable, "--steps", "0"], ["at least 1"]),
     "unknown command": (["nosuch"], ["invalid choice"]),
 }
 
