@@ -14,7 +14,7 @@
 //! base_port = 7600                              # key i listens on tcp/127.0.0.1:(base_port + i)
 //! # ports = [7600, 7611]                        # or these, one per key
 //! [train]                                       # flags of `agent train` shared by every method
-//! episodes = 300
+//! episodes = 300                                # (connection flags too: zenoh-config, connect-timeout)
 //! critic = "v"
 //! [methods.ou]
 //! explore = "ou"
@@ -118,6 +118,8 @@ fn default_envs() -> Vec<String> {
 
 /// Flags an experiment sets itself per run.
 const OWN: [&str; 5] = ["env", "connect", "seed", "out", "resume"];
+/// `agent train`'s connection flags: not settings of a run, but each run's `agent train` takes them.
+const CONNECTION: [&str; 3] = ["connect_timeout", "zenoh_config", "client_id"];
 
 impl ExperimentConfig {
     /// Reads and checks a config file.
@@ -168,7 +170,9 @@ impl ExperimentConfig {
 
     /// A method's settings ([`RunConfig`]), parsed as `agent train` parses its `--config`.
     pub fn method_config(&self, method: &str) -> Result<RunConfig, crate::train::RunConfigError> {
-        RunConfig::from_table(&self.method_flags(method))
+        let mut flags = self.method_flags(method);
+        flags.retain(|k, _| !CONNECTION.contains(&k.replace('-', "_").as_str()));
+        RunConfig::from_table(&flags)
     }
 
     /// Every run: seed by seed, each seed's methods in file order, so an experiment stopped
@@ -474,6 +478,21 @@ mod tests {
         let defaults = config("out = \"o\"\nseeds = [0]\n[methods.a]\n").unwrap().runs();
         assert_eq!(defaults[0].episodes, RunConfig::default().episodes, "episodes default as agent train's do");
         assert_eq!(c.envs, ["rlenv/mock"]);
+    }
+
+    #[test]
+    fn connection_flags_go_to_each_run_and_not_into_its_settings() {
+        let c = config(
+            "out = \"o\"\nseeds = [0]\n[train]\nconnect-timeout = 30\nzenoh_config = \"tls.json5\"\n[methods.a]\n",
+        )
+        .unwrap();
+        let run = &c.runs()[0];
+        assert_eq!(run.flags["connect-timeout"].as_integer(), Some(30));
+        assert_eq!(run.flags["zenoh_config"].as_str(), Some("tls.json5"));
+        assert_eq!(
+            run.config.comparable(),
+            RunConfig { out: run.config.out.clone(), ..RunConfig::default() }.comparable()
+        );
     }
 
     #[test]
