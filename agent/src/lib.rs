@@ -8,6 +8,7 @@
 //! [`env`] is the protocol client every other part acts through.
 #![warn(missing_docs)]
 
+pub mod action;
 pub mod bench;
 pub mod checkpoint;
 pub mod ddpg;

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 
+use crate::action::ActionScale;
 use crate::checkpoint::{self, CheckpointError, Meta};
 use crate::dynamics::{Dynamics, DynamicsConfig};
 use crate::embedding::{self, DemoError, Demonstrations, EmbeddingConfig, Tcn};
@@ -452,23 +453,6 @@ fn last_flag(rec: &Recording, name: &str) -> Result<bool, PretrainError> {
     Ok(rec.array(name)?.to_f64_vec().last().is_some_and(|&v| v != 0.0))
 }
 
-/// Checks a box `low < high`, finite, of `m` dimensions; returns its centre and half-widths.
-fn action_box(low: &[f64], high: &[f64], m: usize) -> Result<(Vec<f64>, Vec<f64>), PretrainError> {
-    if low.len() != m || high.len() != m {
-        return Err(PretrainError::Bounds(format!(
-            "{} lower and {} upper bounds for {m}-dimensional recorded actions",
-            low.len(),
-            high.len()
-        )));
-    }
-    if let Some(i) = (0..m).find(|&i| !(low[i].is_finite() && high[i].is_finite() && low[i] < high[i])) {
-        return Err(PretrainError::Bounds(format!("dimension {i} has low {} and high {}", low[i], high[i])));
-    }
-    let centre = low.iter().zip(high).map(|(l, h)| (l + h) / 2.0).collect();
-    let half = low.iter().zip(high).map(|(l, h)| (h - l) / 2.0).collect();
-    Ok((centre, half))
-}
-
 /// Every recording as a [`DemoEpisode`] (same order, also episodes of no steps), actions
 /// normalised with the box `low`, `high` (env units, the env spec's action bounds).
 pub fn demo_episodes(
@@ -484,11 +468,8 @@ pub fn demo_episodes(
         let t = rec.steps();
         let raw = rows(rec, "action", t)?;
         let m = raw.first().map_or(low.len(), Vec::len);
-        let (centre, half) = action_box(low, high, m)?;
-        let actions = raw
-            .iter()
-            .map(|a| a.iter().zip(&centre).zip(&half).map(|((a, c), h)| ((a - c) / h) as f32).collect())
-            .collect();
+        let scale = ActionScale::checked(low, high, m).map_err(PretrainError::Bounds)?;
+        let actions = raw.iter().map(|a| scale.normalise(a)).collect();
         out.push(DemoEpisode {
             states: demo_states(tcn, rec, key, stack)?,
             actions,

@@ -22,6 +22,7 @@ use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, Nonnegat
 
 use super::ascent::{Outcome, ValueGrad};
 use super::scp_model::{curvature, curvature_pattern, curvature_values, fill_jacobians, model_gain, pattern};
+use crate::action::ActionScale;
 
 /// Forward kinematics of the constrained point and its Jacobian (3 rows of n, row-major).
 pub type Kinematics = dyn Fn(&[f64]) -> ([f64; 3], Vec<f64>) + Send + Sync;
@@ -40,10 +41,8 @@ pub struct EeLimit {
 pub struct Limits {
     /// The joints now (zeros for envs without a joint box).
     pub q0: Vec<f64>,
-    /// Env action = `center + half ∘ a` for a normalised action a ∈ [−1, 1].
-    pub center: Vec<f64>,
-    /// See `center`.
-    pub half: Vec<f64>,
+    /// The action box: env action = `centre + half ∘ a` for a normalised action a ∈ [−1, 1].
+    pub scale: ActionScale,
     /// Joint limits (±inf where none).
     pub joint_lower: Vec<f64>,
     /// Joint limits (±inf where none).
@@ -57,8 +56,7 @@ impl Limits {
     pub fn actions_only(n: usize) -> Self {
         Self {
             q0: vec![0.0; n],
-            center: vec![0.0; n],
-            half: vec![1.0; n],
+            scale: ActionScale::unit(n),
             joint_lower: vec![f64::NEG_INFINITY; n],
             joint_upper: vec![f64::INFINITY; n],
             ee: None,
@@ -72,7 +70,7 @@ impl Limits {
         let mut out = Vec::with_capacity(plan.len());
         for a in plan.chunks_exact(n) {
             for (i, &ai) in a.iter().enumerate() {
-                q[i] += self.center[i] + self.half[i] * ai as f64;
+                q[i] += self.scale.env_at(i, ai as f64);
             }
             out.extend_from_slice(&q);
         }
@@ -339,7 +337,7 @@ impl Scp {
         let mut q = vec![0.0; self.vars()];
         for k in 0..s {
             for i in 0..n {
-                let gk = grad[k * n + i] as f64 / limits.half[i];
+                let gk = grad[k * n + i] as f64 / limits.scale.half[i];
                 q[k * n + i] -= gk;
                 if k > 0 {
                     q[(k - 1) * n + i] += gk;
@@ -356,7 +354,7 @@ impl Scp {
             q[..n * s].iter_mut().for_each(|c| *c /= scale);
             q[n * s..].iter_mut().for_each(|c| *c = self.cfg.slack_penalty);
         }
-        let p_values = curvature_values(&self.p_pattern, sigma / scale, &limits.half, n);
+        let p_values = curvature_values(&self.p_pattern, sigma / scale, &limits.scale.half, n);
         let mut values = self.a_pattern.nzval.clone();
         let mut b = Vec::with_capacity(self.a_pattern.m);
         // Rows, in `pattern`'s order. (1) Action box ∩ trust region on Δa_k, as bounds on
@@ -364,7 +362,7 @@ impl Scp {
         for k in 0..s {
             for i in 0..n {
                 let (j, a) = (k * n + i, plan[k * n + i] as f64);
-                let h = limits.half[i];
+                let h = limits.scale.half[i];
                 b.push(h * (bounds.1[j] - a).max(0.0).min(trust));
                 b.push(h * (a - bounds.0[j]).max(0.0).min(trust));
             }
@@ -436,7 +434,7 @@ impl Scp {
         for k in 0..s {
             for i in 0..n {
                 let prev = if k > 0 { x[(k - 1) * n + i] } else { 0.0 };
-                let d = (x[k * n + i] - prev) / limits.half[i];
+                let d = (x[k * n + i] - prev) / limits.scale.half[i];
                 step[k * n + i] = d;
                 predicted += grad[k * n + i] as f64 * d - 0.5 * sigma * d * d;
             }
@@ -453,7 +451,7 @@ fn shifted(plan: &[f32], step: &[f64], lower: &[f64], upper: &[f64]) -> Vec<f32>
 
 fn standing_still(limits: &Limits, len: usize) -> Vec<f32> {
     let n = limits.q0.len();
-    (0..len).map(|j| ((-limits.center[j % n] / limits.half[j % n]).clamp(-1.0, 1.0)) as f32).collect()
+    (0..len).map(|j| ((-limits.scale.centre[j % n] / limits.scale.half[j % n]).clamp(-1.0, 1.0)) as f32).collect()
 }
 
 /// The first feasible plan on the way from `plan` to standing still (every env delta 0),

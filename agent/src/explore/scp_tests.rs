@@ -49,8 +49,7 @@ fn a_concave_quadratic_reaches_its_box_constrained_optimum() {
 fn one_joint_near_its_limit() -> Limits {
     Limits {
         q0: vec![0.9],
-        center: vec![0.0],
-        half: vec![0.1],
+        scale: ActionScale { centre: vec![0.0], half: vec![0.1] },
         joint_lower: vec![-1.0],
         joint_upper: vec![1.0],
         ee: None,
@@ -93,8 +92,7 @@ fn a_cartesian_box_on_a_linear_arm_is_respected_exactly() {
     };
     let limits = Limits {
         q0: vec![0.0, 0.0],
-        center: vec![0.0, 0.0],
-        half: vec![0.1, 0.1],
+        scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
         joint_lower: vec![-5.0; 2],
         joint_upper: vec![5.0; 2],
         ee: Some(ee),
@@ -123,8 +121,7 @@ fn a_steep_objective_does_not_buy_its_way_out_of_the_box() {
     for (q0, start) in [(0.0, [0.0f32; 6]), (0.0, [1.0; 6]), (0.16, [1.0; 6]), (0.16, [0.0; 6])] {
         let limits = Limits {
             q0: vec![q0, 0.0],
-            center: vec![0.0, 0.0],
-            half: vec![0.1, 0.1],
+            scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
             joint_lower: vec![-5.0; 2],
             joint_upper: vec![5.0; 2],
             ee: Some(arm()),
@@ -143,8 +140,7 @@ fn from_a_pose_outside_the_box_the_plan_heads_back_in_even_without_iterations() 
     // still is then infeasible too, so backing off toward it cannot help.
     let limits = Limits {
         q0: vec![0.16, 0.0],
-        center: vec![0.0, 0.0],
-        half: vec![0.1, 0.1],
+        scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
         joint_lower: vec![-5.0; 2],
         joint_upper: vec![5.0; 2],
         ee: Some(EeLimit {

@@ -12,6 +12,7 @@ use super::ascent::{self, AscentConfig};
 use super::noise::Noise;
 use super::objective::{Objective, Problem, Weights};
 use super::scp::{EeLimit, Limits, Scp, ScpConfig};
+use crate::action::ActionScale;
 use crate::ddpg::Ddpg;
 use crate::dynamics::Dynamics;
 use crate::env::EnvSpec;
@@ -159,8 +160,7 @@ pub struct TrajOpt {
     name: String,
     joints: Option<JointBox>,
     ee: Option<EeBox>,
-    center: Vec<f64>,
-    half: Vec<f64>,
+    scale: ActionScale,
     scp: Option<Scp>,
     fast: Option<super::fast::FastProblem<f32>>,
     last_plan: Option<Vec<f32>>,
@@ -172,31 +172,29 @@ impl TrajOpt {
     pub fn new(spec: &EnvSpec, cfg: TrajOptConfig) -> std::result::Result<Self, TrajOptError> {
         let (low, high) =
             spec.action_space.box_bounds().ok_or_else(|| TrajOptError::Spec("it needs a box action space".into()))?;
-        let center: Vec<f64> = low.iter().zip(&high).map(|(l, h)| (l + h) / 2.0).collect();
-        let half: Vec<f64> = low.iter().zip(&high).map(|(l, h)| (h - l) / 2.0).collect();
+        let scale = ActionScale::new(&low, &high);
         let joints = JointBox::from_spec(spec)?.filter(|j| j.action_integrates && cfg.constrained);
         if let Some(j) = &joints {
-            if j.len() != center.len() {
+            if j.len() != scale.len() {
                 return Err(TrajOptError::Spec(format!(
                     "joint_box has {} joints but actions have {} dimensions; position-delta control needs one per joint",
                     j.len(),
-                    center.len()
+                    scale.len()
                 )));
             }
         }
         let ee = if joints.is_some() { EeBox::from_spec(spec)? } else { None };
         let name = if cfg.constrained { "trajopt-constrained" } else { "trajopt" }.to_owned();
-        Ok(Self { cfg, name, joints, ee, center, half, scp: None, fast: None, last_plan: None })
+        Ok(Self { cfg, name, joints, ee, scale, scp: None, fast: None, last_plan: None })
     }
 
     /// The limits of a plan starting at `joints` (normalised-action box only without a joint box).
     pub fn limits(&self, joints: Option<&[f64]>) -> Limits {
-        let n = self.center.len();
+        let n = self.scale.len();
         match (&self.joints, joints) {
             (Some(jb), Some(q)) => Limits {
                 q0: q.to_vec(),
-                center: self.center.clone(),
-                half: self.half.clone(),
+                scale: self.scale.clone(),
                 joint_lower: jb.lower.clone(),
                 joint_upper: jb.upper.clone(),
                 ee: self.ee.clone().map(|ee| EeLimit {

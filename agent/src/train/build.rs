@@ -146,8 +146,7 @@ impl Trainer {
         replay.set_truncation_terminal(cfg.time_limit_terminal);
         replay.set_n_step(cfg.n_step as usize, cfg.gamma);
         let joint_box = JointBox::from_spec(&spec).map_err(config_err)?;
-        let center = low.iter().zip(&high).map(|(l, h)| (l + h) / 2.0).collect();
-        let half = low.iter().zip(&high).map(|(l, h)| (h - l) / 2.0).collect();
+        let scale = crate::action::ActionScale::new(&low, &high);
         let mut trainer = Self {
             env,
             encoder,
@@ -159,8 +158,7 @@ impl Trainer {
             objective: cfg.objective,
             cfg: cfg.clone(),
             joint_box,
-            center,
-            half,
+            scale,
             progress: Progress::default(),
             session_start: Instant::now(),
             wall_at_start: 0.0,

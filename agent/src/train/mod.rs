@@ -180,8 +180,7 @@ pub struct Trainer {
     cfg: RunConfig,
     /// Where the joints are, for the planner's and the filter's constraints.
     joint_box: Option<JointBox>,
-    center: Vec<f64>,
-    half: Vec<f64>,
+    scale: crate::action::ActionScale,
     progress: Progress,
     session_start: Instant,
     wall_at_start: f64,
@@ -199,14 +198,12 @@ impl Trainer {
         &self.cfg
     }
 
-    /// Env units of a normalised action: `center + half ∘ a`.
     fn env_units(&self, a: &[f32]) -> Vec<f64> {
-        a.iter().zip(&self.center).zip(&self.half).map(|((a, c), h)| c + h * *a as f64).collect()
+        self.scale.to_env(a)
     }
 
-    /// The normalised action of an env-unit one.
     fn normalised(&self, x: &[f64]) -> Vec<f32> {
-        x.iter().zip(&self.center).zip(&self.half).map(|((x, c), h)| ((x - c) / h) as f32).collect()
+        self.scale.normalise(x)
     }
 
     fn wire(&self, a: &[f32]) -> Value {
