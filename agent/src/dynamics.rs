@@ -6,6 +6,9 @@
 //! bootstrapped members gives a mean and a spread (the paper names probabilistic dynamics as
 //! future work).
 
+pub mod stack;
+pub use stack::{stack_latents, Stack};
+
 use candle_core::{Device, Module, Result, Tensor};
 use rand::Rng;
 

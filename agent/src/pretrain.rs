@@ -355,14 +355,6 @@ pub fn spec_of(recs: &[Recording]) -> Result<String, PretrainError> {
     Ok(want)
 }
 
-/// Stacks per-step latents into states of `stack` latents, oldest first: at the start the first
-/// latent fills the stack (`[z0, z0, z0]`, then `[z0, z0, z1]`, …), as the trainer does at a reset.
-pub fn stack_latents(latents: &[Vec<f32>], stack: usize) -> Vec<Vec<f32>> {
-    (0..latents.len())
-        .map(|t| (0..stack).flat_map(|j| latents[(t + j + 1).saturating_sub(stack)].iter().copied()).collect())
-        .collect()
-}
-
 /// The frames of `rec` under `key`, checked to be `uint8 [T+1, H, W, 3]` of the embedding's size.
 fn frames<'a>(tcn: &Tcn, rec: &'a Recording, key: Option<&str>) -> Result<Vec<&'a [u8]>, PretrainError> {
     let a = rec.obs(key)?;
@@ -388,7 +380,7 @@ fn frames<'a>(tcn: &Tcn, rec: &'a Recording, key: Option<&str>) -> Result<Vec<&'
 }
 
 /// The T + 1 states of a recording: every frame embedded by the frozen `tcn`, stacked
-/// ([`stack_latents`]).
+/// ([`crate::dynamics::stack_latents`]).
 pub fn demo_states(
     tcn: &Tcn,
     rec: &Recording,
@@ -402,7 +394,7 @@ pub fn demo_states(
     for chunk in frames(tcn, rec, key)?.chunks(EMBED_CHUNK) {
         latents.extend(tcn.embed(chunk)?);
     }
-    Ok(stack_latents(&latents, stack))
+    Ok(crate::dynamics::stack_latents(&latents, stack))
 }
 
 /// An episode's T + 1 states and T normalised actions, as [`multistep_error`] reads them (from

@@ -195,7 +195,7 @@ fn states_start_with_the_first_latent_filling_the_stack_then_shift() {
     let norm = one[3].iter().map(|v| v * v).sum::<f32>().sqrt();
     assert!((norm - 1.0).abs() < 1e-4, "latents lie on the unit sphere, |z| = {norm}");
     assert_eq!(
-        pretrain::stack_latents(&[vec![1.0], vec![2.0], vec![3.0]], 2),
+        agent::dynamics::stack_latents(&[vec![1.0], vec![2.0], vec![3.0]], 2),
         [vec![1.0, 1.0], vec![1.0, 2.0], vec![2.0, 3.0]]
     );
 }

@@ -222,14 +222,6 @@ fn select<T: Copy>(x: &[T], keep: impl Fn(T) -> bool, active: &mut [usize]) -> u
     n
 }
 
-/// Eq. 4's rotation `[z^{t−k+1}, …, z^t] ↦ [z^{t−k+2}, …, z^t, newest]` (stack 1: `newest`).
-#[inline(always)]
-fn rotate<T: Copy>(z: &[T], newest: &[T], next: &mut [T]) {
-    let kept = z.len() - newest.len();
-    next[..kept].copy_from_slice(&z[newest.len()..]);
-    next[kept..].copy_from_slice(newest);
-}
-
 /// Rows `r` of a buffer holding `width` values per row.
 #[inline(always)]
 fn rows<'a, T>(buf: &'a [T], width: usize, r: &Range<usize>) -> &'a [T] {
@@ -761,7 +753,7 @@ impl<T: Real> FastProblem<T> {
         self.psi.forward(simd, &mut self.psi_tape, &(j..j + 1));
         let newest = self.head.forward(j, &self.states[j * s..(j + 1) * s], self.psi.output(&self.psi_tape, j));
         let (done, next) = self.states.split_at_mut((j + 1) * s);
-        rotate(&done[j * s..], newest, &mut next[..s]);
+        crate::dynamics::stack::rotate_into(&done[j * s..], newest, &mut next[..s]);
     }
 
     /// Algorithm 1's initialisation: `a_k = tanh(π(z_k))`, `z_{k+1} = Ψ(z_k, a_k)`.

@@ -99,24 +99,6 @@ impl Encoder {
     }
 }
 
-/// The state of an episode in progress: the stack of latents.
-pub(crate) struct Stacked {
-    latents: Vec<Vec<f32>>,
-}
-
-impl Stacked {
-    pub(crate) fn start(first: Vec<f32>, k: usize) -> Self {
-        Self { latents: vec![first; k] }
-    }
-    pub(crate) fn push(&mut self, z: Vec<f32>) {
-        self.latents.remove(0);
-        self.latents.push(z);
-    }
-    pub(crate) fn state(&self) -> Vec<f32> {
-        self.latents.concat()
-    }
-}
-
 /// Size of one latent (or of the vector) for an observation space.
 pub(crate) fn probe_latent(encoder: &Encoder, space: &Space) -> Result<usize, TrainError> {
     match encoder {

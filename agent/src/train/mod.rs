@@ -26,10 +26,10 @@ use std::time::{Duration, Instant};
 
 use candle_core::{Device, Tensor};
 
+use crate::dynamics::Stack;
 pub use config::{seed_for, RunConfig, RunConfigError};
 pub use diagnose::{Diagnosis, Group, Outcome, TraceStep};
 pub use encoder::Encoder;
-use encoder::Stacked;
 pub use resume::{latest_checkpoint, metrics_rows, CHECKPOINT_DIR};
 pub use rundir::{RunDir, RunDirError, METRICS, RUN};
 
@@ -225,7 +225,7 @@ impl Trainer {
         let first = self.reset_env(seed)?;
         m.time_env += t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let mut stack = Stacked::start(self.encoder.latent(&first.obs)?, self.encoder.stack());
+        let mut stack = Stack::start(&self.encoder.latent(&first.obs)?, self.encoder.stack());
         m.time_embed += t.elapsed().as_secs_f64();
         let mut obs = first.obs;
         self.explorer.reset();
@@ -237,7 +237,7 @@ impl Trainer {
         let (mut psi_total, mut updates) = (0.0, 0usize);
         // `None`: a restarted server took the episode with it (see `reconnect`).
         let last: Option<StepReply> = loop {
-            let z = stack.state();
+            let z = stack.state().to_vec();
             let joints = self.joints(&obs);
             let t = Instant::now();
             let ctx = StepContext { z: &z, joints: joints.as_deref() };
@@ -264,13 +264,13 @@ impl Trainer {
             };
             m.time_env += t.elapsed().as_secs_f64();
             let t = Instant::now();
-            stack.push(self.encoder.latent(&step.obs)?);
+            stack.push(&self.encoder.latent(&step.obs)?);
             m.time_embed += t.elapsed().as_secs_f64();
             episode.push(Transition {
                 z,
                 a: action,
                 r: step.reward as f32,
-                z_next: stack.state(),
+                z_next: stack.state().to_vec(),
                 terminated: step.terminated,
                 truncated: step.truncated,
             });
@@ -433,13 +433,13 @@ impl Trainer {
         mut each: impl FnMut(&Self, &Tensor, &Tensor, &StepReply) -> Result<(), TrainError>,
     ) -> Result<StepReply, TrainError> {
         let first = self.env.reset(Some(seed))?;
-        let mut stack = Stacked::start(self.encoder.latent(&first.obs)?, self.encoder.stack());
+        let mut stack = Stack::start(&self.encoder.latent(&first.obs)?, self.encoder.stack());
         loop {
-            let z = Tensor::from_vec(stack.state(), (1, self.psi.config().state()), &Device::Cpu)?;
+            let z = Tensor::from_vec(stack.state().to_vec(), (1, self.psi.config().state()), &Device::Cpu)?;
             let a = self.ddpg.act(&z)?;
             let step = self.step_through_timeouts(&self.wire(&a.flatten_all()?.to_vec1::<f32>()?))?;
             each(self, &z, &a, &step)?;
-            stack.push(self.encoder.latent(&step.obs)?);
+            stack.push(&self.encoder.latent(&step.obs)?);
             if step.terminated || step.truncated {
                 return Ok(step);
             }
