@@ -36,7 +36,8 @@
 //! workspace exit, PROTOCOL.md §5).
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
+
+use super::qp::Qp;
 use thiserror::Error;
 
 use crate::env::{DType, EnvSpec, Space, Value};
@@ -152,7 +153,7 @@ pub struct SafetyFilter {
     ee: Option<EeBox>,
     f32_actions: bool,
     config: FilterConfig,
-    qp: Option<Qp>,
+    qp: Qp,
     stats: FilterStats,
     columns: Vec<[f64; 3]>,
 }
@@ -203,7 +204,17 @@ impl SafetyFilter {
         }
         let columns = vec![[0.0; 3]; joints.len()];
         let config = FilterConfig::default();
-        Ok(Self { low, high, joints, ee, f32_actions: false, config, qp: None, stats: FilterStats::default(), columns })
+        Ok(Self {
+            low,
+            high,
+            joints,
+            ee,
+            f32_actions: false,
+            config,
+            qp: Qp::new(None),
+            stats: FilterStats::default(),
+            columns,
+        })
     }
 
     /// Replaces the tuning.
@@ -373,14 +384,9 @@ impl SafetyFilter {
             self.config.slack_weight * scale,
         );
         self.stats.qp_solves += 1;
-        let x = match &mut self.qp {
-            Some(qp) => qp.solve(&data),
-            None => {
-                let (qp, x) = Qp::build(&data)?;
-                self.qp = Some(qp);
-                x
-            }
-        }?;
+        // P = diag(1, …, 1, 0, 0, 0) never changes; A, c and b do.
+        let ones = vec![1.0; data.n];
+        let x = self.qp.solve(&ones, &data.c, &data.a_values, &data.b, || (data.p_matrix(), data.a_matrix()))?;
         // Interior-point solutions meet bounds to within their tolerance only: clamp, so the
         // action and joint boxes hold exactly.
         Some((0..q.len()).map(|j| x[j].clamp(lo[j], hi[j])).collect())
@@ -479,42 +485,5 @@ impl QpData {
         let n = self.n;
         let colptr = (0..=n).chain([n; 3]).collect();
         CscMatrix::new(n + 3, n + 3, colptr, (0..n).collect(), vec![1.0; n])
-    }
-}
-
-/// A Clarabel solver kept across QPs (data updated in place).
-struct Qp {
-    solver: DefaultSolver<f64>,
-}
-
-impl Qp {
-    fn settings() -> DefaultSettings<f64> {
-        // Data updates need presolve off and structural zeros kept (Clarabel refuses them
-        // otherwise); equilibration from the first QP is reapplied to later data by Clarabel.
-        DefaultSettings { verbose: false, presolve_enable: false, input_sparse_dropzeros: false, ..Default::default() }
-    }
-
-    /// Builds the solver on the first QP's data and solves it.
-    fn build(data: &QpData) -> Option<(Self, Option<Vec<f64>>)> {
-        let cones = [NonnegativeConeT(data.b.len())];
-        let solver =
-            DefaultSolver::new(&data.p_matrix(), &data.c, &data.a_matrix(), &data.b, &cones, Self::settings()).ok()?;
-        let mut qp = Self { solver };
-        let x = qp.run();
-        Some((qp, x))
-    }
-
-    /// Overwrites `A`, `c` and `b` (`P` never changes) and solves.
-    fn solve(&mut self, data: &QpData) -> Option<Vec<f64>> {
-        self.solver.update_A(&data.a_values).ok()?;
-        self.solver.update_q(&data.c).ok()?;
-        self.solver.update_b(&data.b).ok()?;
-        self.run()
-    }
-
-    fn run(&mut self) -> Option<Vec<f64>> {
-        self.solver.solve();
-        let solution = &self.solver.solution;
-        matches!(solution.status, SolverStatus::Solved | SolverStatus::AlmostSolved).then(|| solution.x.clone())
     }
 }

@@ -3,6 +3,7 @@
 pub mod ascent;
 pub mod noise;
 pub mod objective;
+mod qp;
 pub mod scp;
 mod scp_model;
 pub mod trajopt;

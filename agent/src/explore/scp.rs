@@ -18,9 +18,9 @@
 //! per action dimension (q0 = 0, no limits), which leaves the action box and the trust region.
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
 
 use super::ascent::{Outcome, ValueGrad};
+use super::qp::Qp;
 use super::scp_model::{curvature, curvature_pattern, curvature_values, fill_jacobians, model_gain, pattern};
 use crate::action::ActionScale;
 
@@ -156,7 +156,7 @@ pub struct Scp {
     a_pattern: CscMatrix<f64>,
     /// The QP's curvature term (upper triangle): ‖Δa‖² in the joint-offset variables.
     p_pattern: CscMatrix<f64>,
-    solver: Option<DefaultSolver<f64>>,
+    qp: Qp,
     cfg: ScpConfig,
     /// LP solves of the last call.
     pub solves: usize,
@@ -180,7 +180,7 @@ impl Scp {
     pub fn new(n: usize, steps: usize, has_ee: bool, cfg: ScpConfig) -> Self {
         let a_pattern = pattern(n, steps, has_ee);
         let p_pattern = curvature_pattern(n, steps, has_ee);
-        Self { n, steps, has_ee, a_pattern, p_pattern, solver: None, cfg, solves: 0 }
+        Self { n, steps, has_ee, a_pattern, p_pattern, qp: Qp::new(Some(1e-6)), cfg, solves: 0 }
     }
 
     fn vars(&self) -> usize {
@@ -389,46 +389,10 @@ impl Scp {
             fill_jacobians(&self.a_pattern, &mut values, &jac_values, n, s);
             b.extend(std::iter::repeat_n(0.0, 3 * s)); // (4) ξ ≥ 0
         }
-        let a = CscMatrix::new(
-            self.a_pattern.m,
-            self.a_pattern.n,
-            self.a_pattern.colptr.clone(),
-            self.a_pattern.rowval.clone(),
-            values,
-        );
-        let solver = match self.solver.as_mut() {
-            Some(solver) => {
-                solver.update_P(&p_values).ok()?;
-                solver.update_q(&q).ok()?;
-                solver.update_A(&a.nzval).ok()?;
-                solver.update_b(&b).ok()?;
-                solver
-            }
-            None => {
-                let settings = DefaultSettingsBuilder::default()
-                    .verbose(false)
-                    .presolve_enable(false)
-                    .input_sparse_dropzeros(false)
-                    // A step needs a few digits, not Clarabel's 1e-8: fewer interior-point
-                    // iterations per solve.
-                    .tol_gap_abs(1e-6)
-                    .tol_gap_rel(1e-6)
-                    .tol_feas(1e-6)
-                    .tol_ktratio(1e-5)
-                    .build()
-                    .ok()?;
-                let mut p = self.p_pattern.clone();
-                p.nzval = p_values;
-                let cones = [NonnegativeConeT(a.m)];
-                self.solver.insert(DefaultSolver::new(&p, &q, &a, &b, &cones, settings).ok()?)
-            }
-        };
-        solver.solve();
+        let (a_pattern, p_pattern) = (&self.a_pattern, &self.p_pattern);
+        let x = self.qp.solve(&p_values, &q, &values, &b, || (p_pattern.clone(), a_pattern.clone()));
         self.solves += 1;
-        if !matches!(solver.solution.status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
-            return None;
-        }
-        let x = &solver.solution.x;
+        let x = x?;
         let mut step = vec![0.0; n * s];
         let mut predicted = 0.0;
         for k in 0..s {
