@@ -1,9 +1,10 @@
 //! The fast planning path (`explore::fast`) against the candle reference (`explore::Problem`):
 //! the same values, gradients and initial plans on random networks at the paper's sizes, its
-//! gradient against finite differences in f64, and a timing line (candle vs fast, H = 10).
+//! gradient against finite differences in f64.
 //!
-//! `cargo test --release --test fast_plan -- --ignored --nocapture` prints the timing table for
-//! H = 1, 3, 10, 20.
+//! The timing table (candle vs fast, H = 1, 3, 10, 20) is a benchmark, not a test: `cargo test
+//! --release --test fast_plan -- --ignored --nocapture` prints it; `agent bench plan` times the
+//! whole planner.
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -268,11 +269,6 @@ fn timing_line(kind: CriticKind, objective: Objective, h: usize, budget: Duratio
         candle.as_secs_f64() / fast_time.as_secs_f64(),
         build.as_secs_f64() * 1e3,
     )
-}
-
-#[test]
-fn timing_h10() {
-    eprintln!("value_and_grad per call, {}", timing_line(CriticKind::Q, Objective::Q, 10, Duration::from_millis(300)));
 }
 
 #[test]
