@@ -10,8 +10,10 @@
 //! projection), `wd` (weight decay 1e-3), `small` (hidden 128-128).
 use std::path::PathBuf;
 
+use agent::demos::{demo_episodes, open_recordings};
+use agent::dynamics::{multistep_error, still_error};
 use agent::dynamics::{Dynamics, DynamicsConfig};
-use agent::pretrain::{demo_episodes, multistep_error, open_recordings, still_error, train_dynamics, Pretrained};
+use agent::pretrain::{train_dynamics, Pretrained};
 use candle_core::Device;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

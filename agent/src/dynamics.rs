@@ -6,7 +6,9 @@
 //! bootstrapped members gives a mean and a spread (the paper names probabilistic dynamics as
 //! future work).
 
+pub mod multistep;
 pub mod stack;
+pub use multistep::{multistep_error, still_error, Trajectory};
 pub use stack::{stack_latents, Stack};
 
 use candle_core::{Device, Module, Result, Tensor};

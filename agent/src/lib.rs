@@ -12,6 +12,7 @@ pub mod action;
 pub mod bench;
 pub mod checkpoint;
 pub mod ddpg;
+pub mod demos;
 pub mod dynamics;
 pub mod embedding;
 pub mod env;

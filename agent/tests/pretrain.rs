@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use agent::checkpoint::{self, Meta};
+use agent::demos::{self, DemoEpisode, DemosError};
 use agent::dynamics::{Dynamics, DynamicsConfig};
 use agent::embedding::{EmbeddingConfig, Tcn};
 use agent::env::record::Recording;
-use agent::pretrain::{self, DemoEpisode, PretrainConfig, PretrainError, Pretrained, Stage};
+use agent::pretrain::{self, PretrainConfig, PretrainError, Pretrained, Stage};
 use agent::replay::Replay;
 use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
@@ -153,7 +154,7 @@ fn fixture() -> &'static Fixture {
         for (i, t) in truths.iter().enumerate() {
             write_npz(&dir.join(format!("episode_b_{i:015}.npz")), t, SPEC, i);
         }
-        let recs = pretrain::open_recordings(&dir).unwrap();
+        let recs = demos::open_recordings(&dir).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
         let start = std::time::Instant::now();
         let (mut tcn_steps, mut psi_steps) = (0, 0);
@@ -167,7 +168,7 @@ fn fixture() -> &'static Fixture {
         .unwrap();
         let seconds = start.elapsed().as_secs_f64();
         assert_eq!((tcn_steps, psi_steps), (400, 800), "progress sees every update");
-        let episodes = pretrain::demo_episodes(&pre.tcn, &recs, Some("image"), 3, &LOW, &HIGH).unwrap();
+        let episodes = demos::demo_episodes(&pre.tcn, &recs, Some("image"), 3, &LOW, &HIGH).unwrap();
         Fixture { truths, recs, pre, episodes, seconds }
     })
 }
@@ -176,8 +177,8 @@ fn fixture() -> &'static Fixture {
 fn states_start_with_the_first_latent_filling_the_stack_then_shift() {
     let f = fixture();
     let tcn = &f.pre.tcn;
-    let one = pretrain::demo_states(tcn, &f.recs[0], Some("image"), 1).unwrap();
-    let three = pretrain::demo_states(tcn, &f.recs[0], Some("image"), 3).unwrap();
+    let one = demos::demo_states(tcn, &f.recs[0], Some("image"), 1).unwrap();
+    let three = demos::demo_states(tcn, &f.recs[0], Some("image"), 3).unwrap();
     assert_eq!((one.len(), three.len()), (STEPS + 1, STEPS + 1));
     let z = |t: usize| one[t].clone();
     assert_eq!(three[0], [z(0), z(0), z(0)].concat());
@@ -218,11 +219,11 @@ fn actions_are_normalised_with_the_box_centre_and_half_width_and_flags_kept() {
         assert_eq!((e.terminated, e.truncated, e.success), (t.terminated, !t.terminated, t.success));
     }
     let tcn = &f.pre.tcn;
-    let err = pretrain::demo_episodes(tcn, &f.recs, Some("image"), 3, &LOW[..1], &HIGH[..1]).err().unwrap();
-    assert!(matches!(err, PretrainError::Bounds(_)), "{err}");
-    let err = pretrain::demo_episodes(tcn, &f.recs, Some("image"), 3, &[0.0, 1.0], &[1.0, 1.0]).err().unwrap();
-    assert!(matches!(err, PretrainError::Bounds(_)), "{err}");
-    let err = pretrain::demo_episodes(tcn, &f.recs, Some("depth"), 3, &LOW, &HIGH).err().unwrap();
+    let err = demos::demo_episodes(tcn, &f.recs, Some("image"), 3, &LOW[..1], &HIGH[..1]).err().unwrap();
+    assert!(matches!(err, DemosError::Bounds(_)), "{err}");
+    let err = demos::demo_episodes(tcn, &f.recs, Some("image"), 3, &[0.0, 1.0], &[1.0, 1.0]).err().unwrap();
+    assert!(matches!(err, DemosError::Bounds(_)), "{err}");
+    let err = demos::demo_episodes(tcn, &f.recs, Some("depth"), 3, &LOW, &HIGH).err().unwrap();
     assert!(err.to_string().contains("obs.depth"), "{err}");
 }
 
@@ -232,7 +233,7 @@ fn seeding_pushes_the_first_successful_episodes_whole() {
     let successful: Vec<&DemoEpisode> = f.episodes.iter().filter(|e| e.success).collect();
     assert_eq!(successful.len(), 5, "episodes 1, 4, 7, 10, 13 succeed");
     let mut replay = Replay::new(1000, 60, 2, 0);
-    assert_eq!(pretrain::seed_replay(&mut replay, &f.episodes, 3), 3);
+    assert_eq!(demos::seed_replay(&mut replay, &f.episodes, 3), 3);
     assert_eq!(replay.len(), 3 * STEPS);
     for (k, e) in successful[..3].iter().enumerate() {
         for t in 0..STEPS {
@@ -242,7 +243,7 @@ fn seeding_pushes_the_first_successful_episodes_whole() {
         }
     }
     let mut all = Replay::new(1000, 60, 2, 0);
-    assert_eq!(pretrain::seed_replay(&mut all, &f.episodes, 100), 5, "no more than the successful ones");
+    assert_eq!(demos::seed_replay(&mut all, &f.episodes, 100), 5, "no more than the successful ones");
     assert_eq!(all.len(), 5 * STEPS);
 }
 
@@ -271,7 +272,7 @@ fn psi_predicts_better_than_no_change_and_its_error_grows_with_the_horizon() {
         );
     }
     let trajectories: Vec<_> = f.episodes.iter().map(DemoEpisode::trajectory).collect();
-    assert_eq!(pretrain::multistep_error(&f.pre.psi, &trajectories, 5).unwrap(), l.psi_multistep);
+    assert_eq!(agent::dynamics::multistep_error(&f.pre.psi, &trajectories, 5).unwrap(), l.psi_multistep);
     // The 1-step error equals Eq. 5's loss without ε, over every transition.
     let n = (EPISODES * STEPS) as f64;
     let mean: f64 = f
@@ -289,12 +290,12 @@ fn psi_predicts_better_than_no_change_and_its_error_grows_with_the_horizon() {
     assert!((mean - l.psi_multistep[0]).abs() < 1e-4, "{mean} vs {}", l.psi_multistep[0]);
     // An untrained Ψ does no better than standing still: the margin above is learnt.
     let fresh = Dynamics::new(DynamicsConfig::paper(20, 3, 2), 7, &Device::Cpu).unwrap();
-    let untrained = pretrain::multistep_error(&fresh, &trajectories, 1).unwrap()[0];
+    let untrained = agent::dynamics::multistep_error(&fresh, &trajectories, 1).unwrap()[0];
     assert!(untrained > l.still_multistep[0], "untrained Ψ {untrained:.4} vs no change {:.4}", l.still_multistep[0]);
     // Longer horizons than any episode stop the vector early.
     let short = [(&f.episodes[0].states[..3], &f.episodes[0].actions[..2])];
-    assert_eq!(pretrain::multistep_error(&f.pre.psi, &short, 5).unwrap().len(), 2);
-    assert_eq!(pretrain::still_error(&short, 20, 5).len(), 2);
+    assert_eq!(agent::dynamics::multistep_error(&f.pre.psi, &short, 5).unwrap().len(), 2);
+    assert_eq!(agent::dynamics::still_error(&short, 20, 5).len(), 2);
 }
 
 #[test]
@@ -340,17 +341,22 @@ fn mixed_envs_and_empty_directories_are_refused_with_what_to_do() {
     let (a, b) = (dir.join("episode_b_000000000000000.npz"), dir.join("episode_b_000000000000001.npz"));
     write_npz(&a, &episode(&mut r, 0), SPEC, 0);
     write_npz(&b, &episode(&mut r, 1), "another-spec", 1);
-    let recs = pretrain::open_recordings(&dir).unwrap();
+    let recs = demos::open_recordings(&dir).unwrap();
     let err = pretrain::pretrain(&recs, &config(), &LOW, &HIGH, |_, _, _| panic!("nothing may train")).err().unwrap();
-    let PretrainError::SpecMismatch { first, other, .. } = &err else { panic!("want SpecMismatch, got {err}") };
+    let PretrainError::Demos(DemosError::SpecMismatch { first, other, .. }) = &err else {
+        panic!("want SpecMismatch, got {err}")
+    };
     assert_eq!((first, other), (&a, &b));
     let text = err.to_string();
     assert!(text.contains("episode_b_000000000000001.npz") && text.contains("another-spec"), "{text}");
-    assert!(matches!(pretrain::pretrain(&[], &config(), &LOW, &HIGH, |_, _, _| ()), Err(PretrainError::NoRecordings)));
+    assert!(matches!(
+        pretrain::pretrain(&[], &config(), &LOW, &HIGH, |_, _, _| ()),
+        Err(PretrainError::Demos(DemosError::NoRecordings))
+    ));
 
     let empty = temp_dir("empty");
-    let err = pretrain::open_recordings(&empty).unwrap_err();
-    assert!(matches!(&err, PretrainError::EmptyDir { dir } if dir == &empty), "{err}");
+    let err = demos::open_recordings(&empty).unwrap_err();
+    assert!(matches!(&err, DemosError::EmptyDir { dir } if dir == &empty), "{err}");
     assert!(err.to_string().contains("py_envs.baxter.collect"), "{err}");
     std::fs::remove_dir_all(dir).unwrap();
     std::fs::remove_dir_all(empty).unwrap();
@@ -370,7 +376,7 @@ fn psi_alone_on_a_reused_embedding_keeps_it_and_scores_held_out_episodes() {
     assert_eq!((p.losses.tcn_ae, p.losses.tcn_contr), (None, None), "no embedding update ran");
     assert!((p.psi.config().residual, p.psi.config().sphere) == (true, true));
     let probe = &f.episodes[0].states[0];
-    let frame = pretrain::demo_states(&p.tcn, &f.recs[0], Some("image"), 3).unwrap();
+    let frame = demos::demo_states(&p.tcn, &f.recs[0], Some("image"), 3).unwrap();
     assert_eq!(&frame[0], probe, "the embedding is the one given, unchanged");
     // The sphere head's predictions are unit latents.
     let z = Tensor::from_slice(probe, (1, 60), &Device::Cpu).unwrap();
@@ -380,8 +386,8 @@ fn psi_alone_on_a_reused_embedding_keeps_it_and_scores_held_out_episodes() {
     assert!((norm - 1.0).abs() < 1e-5, "‖Ψ̄‖ = {norm}");
     p.score_holdout(held).unwrap();
     let held_eps: Vec<_> = f.episodes[f.episodes.len() - 2..].iter().map(DemoEpisode::trajectory).collect();
-    assert_eq!(p.losses.holdout_multistep, pretrain::multistep_error(&p.psi, &held_eps, 5).unwrap());
-    assert_eq!(p.losses.holdout_still, pretrain::still_error(&held_eps, 20, 5));
+    assert_eq!(p.losses.holdout_multistep, agent::dynamics::multistep_error(&p.psi, &held_eps, 5).unwrap());
+    assert_eq!(p.losses.holdout_still, agent::dynamics::still_error(&held_eps, 20, 5));
     assert!(
         p.losses.holdout_multistep[0] < p.losses.holdout_still[0],
         "held out, 1 step: Ψ {:?} vs no change {:?}",

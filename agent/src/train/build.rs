@@ -11,12 +11,12 @@ use super::config::{seed_for, RunConfig};
 use super::encoder::probe_latent;
 use super::{Encoder, Progress, TrainError, Trainer};
 use crate::ddpg::{Ddpg, DdpgConfig};
+use crate::demos::DemoEpisode;
 use crate::dynamics::{Dynamics, DynamicsConfig};
 use crate::env::record::Recording;
 use crate::env::ZenohEnv;
 use crate::explore::{ExploreConfig, ExploreKind, TrajOptConfig};
 use crate::kinematics::JointBox;
-use crate::pretrain::DemoEpisode;
 use crate::replay::Replay;
 
 fn config_err(e: impl std::fmt::Display) -> TrainError {
@@ -168,7 +168,7 @@ impl Trainer {
         };
         if let Some(dir) = &cfg.demos {
             let episodes = trainer.demo_episodes(dir, &low, &high)?;
-            let n = crate::pretrain::seed_replay(&mut trainer.replay, &episodes, cfg.demo_successes);
+            let n = crate::demos::seed_replay(&mut trainer.replay, &episodes, cfg.demo_successes);
             trainer.demo_transitions = trainer.replay.len();
             if n < cfg.demo_successes {
                 eprintln!("agent: note: only {n} successful demonstrations in {}", dir.display());
@@ -184,10 +184,10 @@ impl Trainer {
     /// The recordings in `dir` as this trainer's states: embedded images, or the vector
     /// observation itself.
     fn demo_episodes(&self, dir: &Path, low: &[f64], high: &[f64]) -> Result<Vec<DemoEpisode>, TrainError> {
-        let recs = crate::pretrain::open_recordings(dir).map_err(config_err)?;
+        let recs = crate::demos::open_recordings(dir).map_err(config_err)?;
         match &self.encoder {
             Encoder::Image { key, tcn, stack } => {
-                crate::pretrain::demo_episodes(tcn, &recs, key.as_deref(), *stack, low, high).map_err(config_err)
+                crate::demos::demo_episodes(tcn, &recs, key.as_deref(), *stack, low, high).map_err(config_err)
             }
             Encoder::Vector { keys } => {
                 recs.iter().map(|rec| self.vector_demo(rec, keys).map_err(|e| demo_err(rec, e))).collect()

@@ -107,7 +107,7 @@ pub struct TraceStep {
 
 const CHUNK: usize = 4096;
 
-/// An episode's states and actions, as [`crate::pretrain::Trajectory`] borrows them.
+/// An episode's states and actions, as [`crate::dynamics::Trajectory`] borrows them.
 type OwnedTrajectory = (Vec<Vec<f32>>, Vec<Vec<f32>>);
 
 impl Trainer {
@@ -135,10 +135,10 @@ impl Trainer {
                 (states, e.iter().map(|t| t.a.clone()).collect())
             })
             .collect();
-        let views: Vec<crate::pretrain::Trajectory<'_>> =
+        let views: Vec<crate::dynamics::Trajectory<'_>> =
             trajectories.iter().map(|(s, a)| (s.as_slice(), a.as_slice())).collect();
-        let psi_error = crate::pretrain::multistep_error(&self.psi, &views, k)?;
-        let still_error = crate::pretrain::still_error(&views, self.psi.config().latent, k);
+        let psi_error = crate::dynamics::multistep_error(&self.psi, &views, k)?;
+        let still_error = crate::dynamics::still_error(&views, self.psi.config().latent, k);
 
         let rows: Vec<&Transition> = episodes.iter().flat_map(|e| e.iter()).collect();
         let (state, m) = (self.psi.config().state(), self.psi.config().action);

@@ -325,14 +325,14 @@ impl Trainer {
         Ok(m)
     }
 
-    /// Ψ's `k`-step latent error along one episode ([`crate::pretrain::multistep_error`] at
+    /// Ψ's `k`-step latent error along one episode ([`crate::dynamics::multistep_error`] at
     /// k = `psi_error_steps`, or the episode's length if shorter).
     pub fn psi_error(&self, episode: &[Transition]) -> Result<f64, TrainError> {
         let Some(last) = episode.last() else { return Ok(0.0) };
         let states: Vec<Vec<f32>> = episode.iter().map(|t| t.z.clone()).chain([last.z_next.clone()]).collect();
         let actions: Vec<Vec<f32>> = episode.iter().map(|t| t.a.clone()).collect();
         let k = self.cfg.psi_error_steps.min(episode.len());
-        let errors = crate::pretrain::multistep_error(&self.psi, &[(&states, &actions)], k)?;
+        let errors = crate::dynamics::multistep_error(&self.psi, &[(&states, &actions)], k)?;
         Ok(errors.last().copied().unwrap_or(0.0))
     }
 
@@ -342,7 +342,7 @@ impl Trainer {
         let states: Vec<Vec<f32>> = episode.iter().map(|t| t.z.clone()).chain([last.z_next.clone()]).collect();
         let actions: Vec<Vec<f32>> = episode.iter().map(|t| t.a.clone()).collect();
         let k = self.cfg.psi_error_steps.min(episode.len());
-        let errors = crate::pretrain::still_error(&[(&states, &actions)], self.psi.config().latent, k);
+        let errors = crate::dynamics::still_error(&[(&states, &actions)], self.psi.config().latent, k);
         errors.last().copied().unwrap_or(0.0)
     }
 

@@ -71,8 +71,8 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
     if agent::checkpoint::read_meta(&a.out).is_ok() && !a.force {
         return Err(format!("{} already holds pretrained networks; pass --force to replace them", a.out.display()));
     }
-    let recs = agent::pretrain::open_recordings(&a.demos).map_err(|e| e.to_string())?;
-    let (low, high) = agent::pretrain::action_bounds(&recs).map_err(|e| e.to_string())?;
+    let recs = agent::demos::open_recordings(&a.demos).map_err(|e| e.to_string())?;
+    let (low, high) = agent::demos::action_bounds(&recs).map_err(|e| e.to_string())?;
     let mut cfg = PretrainConfig::paper(a.stack);
     cfg.image_key = (a.image_key != "none").then(|| a.image_key.clone());
     (cfg.tcn_updates, cfg.tcn_batch, cfg.psi_updates, cfg.psi_batch) =
@@ -89,7 +89,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
         None => None,
     };
     let holdout = match &a.holdout {
-        Some(dir) => agent::pretrain::open_recordings(dir).map_err(|e| e.to_string())?,
+        Some(dir) => agent::demos::open_recordings(dir).map_err(|e| e.to_string())?,
         None => Vec::new(),
     };
     let steps: usize = recs.iter().map(|r| r.steps()).sum();
