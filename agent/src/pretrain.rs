@@ -4,6 +4,7 @@
 //! The result is saved to and loaded from a checkpoint directory ([`crate::checkpoint`] layout).
 //! Reading the demonstrations is [`crate::demos`]'s; Ψ's multi-step error, which the report
 //! gives, is [`crate::dynamics::multistep_error`]. Everything runs on the CPU, as the trainer does.
+
 use std::path::{Path, PathBuf};
 
 use candle_core::Device;
