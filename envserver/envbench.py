@@ -10,7 +10,7 @@ the camera now and turning the frame into the observation image; envs without it
 deltas would end most episodes at the workspace box after a few refused (and nearly free) steps:
 there the scripted demonstrator's noisy actions move the arm every step.
 
-The goals (issue 3, on a 2-core machine with software rendering): cheetah's 64×64 render within
+The goals (on a 2-core machine with software rendering): cheetah's 64×64 render within
 3 ms, a twin step (settling, rendering and preprocessing included) within 20 ms.
 """
 

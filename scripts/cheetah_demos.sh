@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 7, cheetah from pixels, step 1: demonstrations as the paper made them. Train DDPG (OU,
+# Cheetah from pixels, step 1: demonstrations as the paper made them. Train DDPG (OU,
 # Q critic) on cheetah's *state* while the env server records every episode (exploration and
 # evaluation alike), keep 50 representative complete episodes (evenly spaced ranks of return),
 # and pretrain the embedding (3 stacked latents) and Ψ on their pixels. Resumable: rerun to go on.

@@ -7,7 +7,7 @@
 //! - Q critic (Eq. 7): `Q(z, a) ← r + γ (1 − terminated) Q′(z′, π′(z′))`. A terminal transition
 //!   does not bootstrap; a time-limit truncation does. The paper writes the loss as a norm; for a
 //!   scalar we take the mean squared Bellman error of DDPG (Lillicrap et al.), which it cites.
-//! - V critic (Eq. 9, as DESIGN.md reads it): the reward is a function of the state, so V is
+//! - V critic (Eq. 9, as docs/DESIGN.md §7.2 reads it): the reward is a function of the state, so V is
 //!   trained on the state that was reached, with the reward received on arriving there:
 //!   `V(z′) ← r + γ (1 − terminated) V′(Ψ(z′, π′(z′)))`. Where a Q is needed (planning),
 //!   `Q(z, a) := V(Ψ(z, a))`.
@@ -51,7 +51,7 @@ pub enum CriticKind {
     V,
 }
 
-/// DDPG's sizes and hyperparameters (defaults: DESIGN.md's table, from Lillicrap et al.).
+/// DDPG's sizes and hyperparameters (defaults: docs/DESIGN.md §8, from Lillicrap et al.).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DdpgConfig {
     /// State size (stacked latents, or a vector observation).
@@ -109,7 +109,7 @@ pub struct DdpgConfig {
 pub const NORM_MIN_STD: f32 = 1e-3;
 
 impl DdpgConfig {
-    /// DESIGN.md's defaults for a state and action size.
+    /// The defaults of docs/DESIGN.md §8 for a state and action size.
     pub fn paper(state: usize, action: usize, critic: CriticKind) -> Self {
         Self {
             state,
@@ -377,7 +377,7 @@ impl Ddpg {
         Ok(target.detach())
     }
 
-    /// The critic's loss on a batch (Eq. 7 for Q, Eq. 9 as DESIGN.md reads it for V), against
+    /// The critic's loss on a batch (Eq. 7 for Q, Eq. 9 as docs/DESIGN.md §7.2 reads it for V), against
     /// [`Ddpg::bellman_target`]; the loss of `critic` given, the first critic or the second.
     fn critic_loss_of(&self, critic: &Net, b: &Batch, target: &Tensor, psi: Option<&Dynamics>) -> Result<Tensor> {
         let pred = match self.cfg.critic {
@@ -392,7 +392,7 @@ impl Ddpg {
         Ok(loss)
     }
 
-    /// The (first) critic's loss on a batch (Eq. 7 for Q, Eq. 9 as DESIGN.md reads it for V).
+    /// The (first) critic's loss on a batch (Eq. 7 for Q, Eq. 9 as docs/DESIGN.md §7.2 reads it for V).
     pub fn critic_loss(&self, b: &Batch, psi: Option<&Dynamics>) -> Result<Tensor> {
         self.critic_loss_of(&self.critic, b, &self.bellman_target(b, psi)?, psi)
     }

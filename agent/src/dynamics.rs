@@ -30,7 +30,7 @@ pub struct DynamicsConfig {
     pub hidden: Vec<usize>,
     /// ε inside the loss's norm.
     pub eps: f64,
-    /// Adam learning rate (DESIGN.md: 1e-3).
+    /// Adam learning rate (1e-3; docs/DESIGN.md §8).
     pub lr: f64,
     /// Ψ̄ predicts the change of the newest latent, `Ψ̄(z, a) = z^t + mlp(z, a)`, so an untrained
     /// Ψ predicts "no change" and the network only learns the motion (not in the paper).

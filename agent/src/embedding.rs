@@ -26,7 +26,7 @@ use crate::optim::{Adam, AdamConfig};
 pub struct EmbeddingConfig {
     /// Image height and width (both divisible by 8).
     pub image: [usize; 2],
-    /// Channels of every convolution (DESIGN.md default: 32).
+    /// Channels of every convolution (default 32; docs/DESIGN.md §8).
     pub channels: usize,
     /// Latent size (paper: 20).
     pub latent: usize,
@@ -34,7 +34,7 @@ pub struct EmbeddingConfig {
     pub alpha: f64,
     /// ε inside every norm.
     pub eps: f64,
-    /// Adam learning rate (DESIGN.md: 1e-3).
+    /// Adam learning rate (1e-3; docs/DESIGN.md §8).
     pub lr: f64,
 }
 

@@ -89,7 +89,7 @@ pub struct PretrainConfig {
 }
 
 impl PretrainConfig {
-    /// Defaults where the paper is silent (DESIGN.md): TCN batch 32, Ψ batch 64, 5000 steps of
+    /// Defaults where the paper is silent (docs/DESIGN.md §8): TCN batch 32, Ψ batch 64, 5000 steps of
     /// each, multi-step error up to K = 5, image key `image`.
     pub fn paper(stack: usize) -> Self {
         Self {

@@ -1,5 +1,5 @@
 //! Forward kinematics, Jacobians and the spec's boxes (`agent::kinematics`), and the safety filter
-//! (`agent::explore::filter`) on Baxter's right arm built from `shared/baxter/FACTS.md`.
+//! (`agent::explore::filter`) on Baxter's right arm built from the URDF numbers in docs/BAXTER.md.
 
 use std::f64::consts::FRAC_PI_2;
 
@@ -9,7 +9,7 @@ use agent::kinematics::{Chain, ConstraintError, EeBox, JointBox};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 
-// ---- Baxter's right arm, from FACTS.md's URDF table ------------------------------------------
+// ---- Baxter's right arm, the URDF table of docs/BAXTER.md ------------------------------------------
 
 const MEAN_POSE: [f64; 6] = [0.48, -1.23, -0.15, 1.42, 0.025, 1.35];
 const POSE_STD: [f64; 6] = [0.05, 0.05, 0.05, 0.05, 0.05, 0.1];
@@ -175,11 +175,11 @@ fn rpy_is_urdf_rz_ry_rx_and_axes_are_normalised() {
 }
 
 #[test]
-fn baxter_hand_at_the_papers_mean_pose_is_where_facts_md_says() {
+fn baxter_hand_at_the_papers_mean_pose_is_where_the_urdf_puts_it() {
     let chain = baxter_chain();
     assert_eq!(chain.dof(), 6);
     assert_close(chain.position(&MEAN_POSE), [0.637, -0.516, 0.412], 1e-3, "hand at the mean pose");
-    // The hand's z axis points almost straight down there (FACTS.md: 0.02, −0.038, −0.999).
+    // The hand's z axis points almost straight down there (docs/BAXTER.md: 0.02, −0.038, −0.999).
     let r = chain.pose(&MEAN_POSE).rotation;
     assert_close([r[0][2], r[1][2], r[2][2]], [0.02, -0.038, -0.999], 2e-3, "hand z axis");
     assert_close(chain.jacobian(&MEAN_POSE).0, chain.position(&MEAN_POSE), 0.0, "jacobian's position");

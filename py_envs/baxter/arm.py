@@ -1,4 +1,4 @@
-"""Baxter's right arm as the URDF gives it (Rethink's `baxter_description`, numbers in FACTS.md).
+"""Baxter's right arm as the URDF gives it (Rethink's `baxter_description`, URDF; docs/BAXTER.md).
 
 Everything else (the MuJoCo twin, the forward kinematics, the spec's `ee_box` chain, the real
 driver's joint names) is built from these tables, so the twin and the constraint a planner sees

@@ -1,4 +1,4 @@
-"""The insertion task's geometry: string, peg, tube, workspace box (FACTS.md's twin defaults).
+"""The insertion task's geometry: string, peg, tube, workspace box (the project's choices; docs/BAXTER.md).
 
 The paper gives none of these numbers; `py_envs/BAXTER_TWIN.md` tabulates the choice. One
 `TaskGeometry` drives the twin's model, the task layer's reward, workspace box and hard envelope,

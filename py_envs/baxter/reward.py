@@ -1,4 +1,4 @@
-"""The insertion reward from the ToF reading (paper Sec. V-B, FACTS.md's task section).
+"""The insertion reward from the ToF reading (paper Sec. V-B; docs/BAXTER.md).
 
 The sensor sits at the tube's bottom looking up, so it reads the distance to the peg's bottom
 face: the peg is `depth - reading` deep in the tube, and the reward is that depth as a fraction of

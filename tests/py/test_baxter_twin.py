@@ -85,7 +85,7 @@ def test_hand_sits_where_the_paper_says_at_the_mean_pose(twin):
     assert hand == pytest.approx(PAPER_HAND, abs=1e-3)
     assert info["hand_xyz"] == pytest.approx(hand, abs=1e-3)  # FK of the measured joints
     z_axis = twin.backend.data.site_xmat[twin.backend.model.site("hand").id].reshape(3, 3)[:, 2]
-    assert z_axis == pytest.approx([0.02, -0.038, -0.999], abs=0.002)  # pointing down, as FACTS.md says
+    assert z_axis == pytest.approx([0.02, -0.038, -0.999], abs=0.002)  # pointing down (docs/BAXTER.md)
 
 
 def test_peg_hangs_under_the_camera(twin, tmp_path):

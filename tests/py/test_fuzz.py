@@ -46,7 +46,7 @@ MAX_BYTES = 4096  # the servers here run with --max-request-bytes 4096, so overs
 # request (a kept payload or traceback) already crosses it at 10 000.
 RSS_GROWTH_MIB = 20.0
 
-CODES = {  # DESIGN.md's list
+CODES = {  # PROTOCOL.md §6's list
     "bad_request",
     "unsupported_version",
     "shape_mismatch",

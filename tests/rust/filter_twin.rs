@@ -1,4 +1,4 @@
-//! The served Baxter twin's constraints in Rust: its spec parses into FACTS.md's arm, the Rust
+//! The served Baxter twin's constraints in Rust: its spec parses into the URDF arm of docs/BAXTER.md, the Rust
 //! forward kinematics agrees with the env's own `info.hand_xyz`, and the safety filter keeps an
 //! explorer that pushes out of the workspace from ever leaving it (a workspace exit, which would
 //! end the episode).
@@ -24,7 +24,7 @@ fn assert_same_hand(rust: [f64; 3], env: [f64; 3], what: &str) {
 }
 
 #[test]
-fn the_twins_chain_is_facts_md_and_the_filter_keeps_a_pushing_explorer_inside() {
+fn the_twins_chain_is_the_urdf_arm_and_the_filter_keeps_a_pushing_explorer_inside() {
     let server = Server::start(TWIN, &unique_key("filter-twin"), &[]);
     let mut env = ZenohEnv::connect(&server.key, server.client()).unwrap();
     let spec = env.spec().clone();
@@ -34,7 +34,7 @@ fn the_twins_chain_is_facts_md_and_the_filter_keeps_a_pushing_explorer_inside() 
     assert_eq!(ee.chain.dof(), 6);
     let mean = ee.position(&MEAN_POSE);
     for (got, facts) in mean.iter().zip([0.637, -0.516, 0.412]) {
-        assert!((got - facts).abs() < 1e-3, "hand at the mean pose {mean:?}, FACTS.md (0.637, −0.516, 0.412)");
+        assert!((got - facts).abs() < 1e-3, "hand at the mean pose {mean:?}, docs/BAXTER.md (0.637, −0.516, 0.412)");
     }
 
     let mut filter = SafetyFilter::from_spec(&spec).unwrap().expect("joint deltas with a joint_box make a filter");

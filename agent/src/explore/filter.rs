@@ -1,4 +1,4 @@
-//! The safety filter (DESIGN.md, "Safety filter"): whatever an explorer proposes (OU, Gaussian or
+//! The safety filter (docs/DESIGN.md §7.6): whatever an explorer proposes (OU, Gaussian or
 //! trajopt), the executed action is the nearest action in the action box whose next joint target
 //! stays in the joint box and whose exact forward kinematics stays in the Cartesian box, and
 //! a = 0 when none is found.
@@ -16,7 +16,7 @@
 //!    and the Cartesian box linearised at the current iterate, `lower ≤ p(q + a_k) + J (a − a_k)
 //!    ≤ upper`, with ℓ1-penalised slacks on those rows so every QP is feasible, re-linearising a
 //!    few times. One Clarabel solver is built on the first QP and reused with updated data (fixed
-//!    sparsity, presolve off, structural zeros kept: DESIGN.md). An iterate counts only when the
+//!    sparsity, presolve off, structural zeros kept: docs/DESIGN.md §7.5). An iterate counts only when the
 //!    exact forward kinematics of the rounded action passes.
 //! 4. If no iterate passed, the segment from 0 to the last iterate (the clamped proposal when no
 //!    QP ran) is bisected for the farthest point that passes; 0 passes whenever the current pose

@@ -1,5 +1,5 @@
 //! The constrained planner (our step past the paper's unconstrained L-BFGS): sequential convex
-//! programming with Clarabel, as DESIGN.md fixes it.
+//! programming with Clarabel (docs/DESIGN.md §7.5).
 //!
 //! Each iteration solves a QP (an LP with `curvature` off): the objective linearised at the
 //! current plan with a scalar curvature σ measured along the last step (the networks' ReLUs give

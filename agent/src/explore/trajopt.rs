@@ -317,7 +317,7 @@ pub struct ExploreConfig {
     pub sigma: f64,
     /// OU θ.
     pub theta: f64,
-    /// OU time step dt (the paper gives none; DESIGN.md).
+    /// OU time step dt (the paper gives none; docs/DESIGN.md §7.8).
     #[serde(default = "one")]
     pub dt: f64,
     /// Trajectory optimisation settings (`constrained` chooses SCP or L-BFGS).

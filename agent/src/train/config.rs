@@ -1,7 +1,7 @@
 //! [`RunConfig`]: every setting of a training run in one typed struct. It is `agent train`'s
 //! flags (beside the connection and the per-invocation ones: threads, `--resume`, `--config`,
 //! `--reconnect`), the keys of a `--config` file and of an experiment's `[train]` and method
-//! tables, and what a run's `run.json` stores. Defaults are DESIGN.md's table.
+//! tables, and what a run's `run.json` stores. Defaults are docs/DESIGN.md §8.
 //!
 //! TOML keys are the long flag names, with `-` or `_` (`anchor-v = true`, `demo_successes = 5`);
 //! a list is one comma-separated value (`actor-hidden = [400, 300]`) or, for flags that repeat,

@@ -1,6 +1,6 @@
 //! Diagnostics of a trained run: where the learned pieces stand on the run's own data.
 //!
-//! Written for issue 7's question "why does the deterministic policy leave the workspace": is Ψ
+//! Written for the question "why does the deterministic policy leave the workspace": is Ψ
 //! any better than predicting "no change" on the episodes the agent itself collected, what the
 //! critic thinks of the states that ended episodes (a success, a workspace exit, a time limit),
 //! how much value the actor claims over the actions actually taken (a large claimed gain while the
