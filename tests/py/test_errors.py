@@ -293,3 +293,12 @@ def test_agent_run_of_another_env_or_a_damaged_checkpoint_says_what_to_do(serve,
     nets.write_bytes(nets.read_bytes()[:100])
     code, stderr = agent("eval", "--env", mock.prefix, "--connect", mock.endpoint, "--run", str(run))
     assert_one_clear_line(code, stderr, "nets.safetensors cannot be read", "move its directory away")
+
+
+def test_the_server_side_config_takes_one_endpoint_as_a_string_too():
+    from envserver import zconf
+
+    conf = zconf.make_config(None, "tcp/127.0.0.1:0", "tcp/127.0.0.1:1")
+    assert "tcp/127.0.0.1:0" in conf.get_json("listen/endpoints")
+    with pytest.raises(BadEndpoint, match="like listen="):
+        zconf.make_config(None, 7447)

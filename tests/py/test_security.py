@@ -3,8 +3,9 @@
 Certificates are made here with the `openssl` CLI: a CA; the server's (CN envserver, SAN localhost
 and 127.0.0.1); agent-a's and agent-b's; and an agent-a signed by another CA. Two servers run the
 shipped server config, with only its certificate paths filled in: `rlenv/env-a`, which its access
-control opens to agent-a only, and `rlenv/env-b`, open to agent-b only. Clients run the shipped
-client config pointed at one certificate directory or another.
+control opens to agent-a only, and `rlenv/env-b`, open to agent-b only. A third, `rlenv/shared`,
+runs the config that `python -m envserver.zconf acl` writes for an env given to both. Clients run
+the shipped client config pointed at one certificate directory or another.
 """
 
 from __future__ import annotations
@@ -181,13 +182,13 @@ def test_in_client_mode_a_refused_certificate_fails_at_once(pki, servers, client
 
 
 def test_a_valid_client_acquires_resets_and_steps_over_tls(pki, servers):
-    env = RemoteEnv("rlenv/env-a", [servers["env-a"]], client="agent-a-1", zenoh_config=str(pki["agent-a"]))
+    env = RemoteEnv("rlenv/env-a", [servers["env-a"]], client="agent-a", zenoh_config=str(pki["agent-a"]))
     try:
         obs, _ = env.reset(seed=3)
         assert obs["image"].shape == (4, 4, 3)
         _, reward, _, _, _ = env.step(np.zeros(2, np.float32))
         assert np.isfinite(reward)
-        assert env.status().holder == "agent-a-1"
+        assert env.status().holder == "agent-a"
     finally:
         env.close()
 
@@ -197,10 +198,10 @@ def test_the_server_sees_a_valid_clients_liveliness_token(pki, servers):
     config, endpoint = str(pki["agent-a"]), servers["env-a"]
     holder, watcher = Connection("rlenv/env-a", [endpoint], config), Connection("rlenv/env-a", [endpoint], config)
     try:
-        token = holder.session.liveliness().declare_token("rlenv/env-a/clients/agent-a-2")
+        token = holder.session.liveliness().declare_token("rlenv/env-a/clients/agent-a")
         time.sleep(0.5)  # let the token reach the server, so that its going is seen
-        holder.request("acquire", {"v": 1, "client": "agent-a-2"})
-        assert watcher.request("status", {"v": 1})["holder"] == "agent-a-2"
+        holder.request("acquire", {"v": 1, "client": "agent-a"})
+        assert watcher.request("status", {"v": 1})["holder"] == "agent-a"
         token.undeclare()
         deadline = time.monotonic() + 5.0
         while watcher.request("status", {"v": 1})["holder"] is not None:
@@ -257,3 +258,144 @@ def test_request_fields_are_never_executed_or_imported(pki, servers, probe, tmp_
     finally:
         conn.close()
     assert not marker.exists() and not shell.exists()
+
+
+# -- client ids bound to certificate names (`python -m envserver.zconf acl`) --------------------
+
+
+def test_the_shipped_server_acl_is_what_the_generator_writes():
+    shipped = (TEMPLATES / "tls-server.json5").read_text()
+    assert zconf.with_acl({"rlenv/env-a": ["agent-a"], "rlenv/env-b": ["agent-b"]}) == shipped
+
+
+@pytest.mark.parametrize(
+    "envs",
+    [{"rlenv/x": ["agent a"]}, {"rlenv/x": ["a/b"]}, {"rlenv/x": ["*"]}, {"rlenv/*": ["agent-a"]}, {"rlenv/x": []}],
+)
+def test_the_generator_refuses_names_that_are_not_client_ids_and_wildcard_envs(envs):
+    with pytest.raises(ValueError):
+        zconf.acl(envs)
+
+
+@pytest.fixture(scope="module")
+def shared(pki, tmp_path_factory) -> dict[str, tuple[str, str]]:
+    """{"bound": (prefix, endpoint), "open": ...}: an env given to agent-a and agent-b, with the
+    generator's config as written by its CLI, and a control whose token rules allow any key under
+    the prefix, as the template's did before tokens were bound to names."""
+    d = tmp_path_factory.mktemp("shared")
+    certs = pki["server"].parent / "certs"
+    generated = d / "generated.json5"
+    argv = ["-m", "envserver.zconf", "acl", "--env", "rlenv/shared=agent-a,agent-b", "--out", generated]
+    argv += ["--env", "rlenv/open=agent-a,agent-b"]
+    subprocess.run([sys.executable, *map(str, argv)], check=True, timeout=60, cwd=REPO)
+    text = generated.read_text().replace('"certs/', f'"{certs}/')
+    (d / "bound.json5").write_text(text)
+    for name in ("agent-a", "agent-b"):
+        one = f'"rlenv/open/clients/{name}", "rlenv/open/*/clients/{name}"'
+        assert one in text
+        text = text.replace(one, '"rlenv/open/**"')
+    (d / "open.json5").write_text(text)
+    started, out = [], {}
+    try:
+        for kind, prefix in (("bound", "rlenv/shared"), ("open", "rlenv/open")):
+            endpoint = f"tls/127.0.0.1:{procs.free_port()}"
+            argv = ["serve", "py_envs/Mock-v0", "--key", prefix, "--zenoh-config", d / f"{kind}.json5"]
+            started.append(procs.start([*map(str, argv), "--listen", endpoint]))
+            out[kind] = (prefix, endpoint)
+        yield out
+    finally:
+        for proc in started:
+            procs.stop(proc)
+
+
+def holder_within(conn: Connection, expected: str | None, within_s: float) -> str | None:
+    """The env's holder once it is `expected`, or what it is after `within_s`."""
+    deadline = time.monotonic() + within_s
+    while (holder := conn.request("status", {"v": 1})["holder"]) != expected and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return holder
+
+
+@pytest.mark.parametrize(("server", "ended"), [("bound", False), ("open", True)])
+def test_another_certificate_cannot_end_a_lease_with_a_token_under_the_holders_id(pki, shared, server, ended):
+    prefix, endpoint = shared[server]
+    a = Connection(prefix, [endpoint], str(pki["agent-a"]))
+    b = Connection(prefix, [endpoint], str(pki["agent-b"]))
+    try:
+        lease = a.request("acquire", {"v": 1, "client": "agent-a"})["lease"]  # agent-a declares no token here
+        forged = b.session.liveliness().declare_token(f"{prefix}/clients/agent-a")
+        time.sleep(0.5)  # time for the token to reach the server, had it been let through
+        forged.undeclare()
+        # The control shows what the rule prevents: there the server takes the forged token's
+        # going for agent-a's and ends its lease.
+        assert holder_within(b, None, 2.0) == (None if ended else "agent-a")
+        if not ended:
+            a.request("release", {"v": 1, "lease": lease})
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.parametrize(("server", "ended"), [("bound", True), ("open", False)])
+def test_another_certificate_cannot_keep_a_gone_holders_lease_alive(pki, shared, server, ended):
+    prefix, endpoint = shared[server]
+    a = Connection(prefix, [endpoint], str(pki["agent-a"]))
+    b = Connection(prefix, [endpoint], str(pki["agent-b"]))
+    try:
+        token = a.session.liveliness().declare_token(f"{prefix}/clients/agent-a")
+        forged = b.session.liveliness().declare_token(f"{prefix}/clients/agent-a")
+        time.sleep(0.5)
+        a.request("acquire", {"v": 1, "client": "agent-a"})
+        token.undeclare()  # agent-a goes; on the control, agent-b's token under its id stands in for it
+        assert holder_within(b, None, 2.0) == (None if ended else "agent-a")
+        forged.undeclare()
+        assert holder_within(b, None, 5.0) is None
+    finally:
+        a.close()
+        b.close()
+
+
+def test_the_client_id_of_a_request_is_not_bound_the_documented_limit(pki, shared):
+    """SECURITY.md, "Client ids in requests": no queryable learns which link a query came on, so on
+    a shared env agent-b's acquire as agent-a gets agent-a's lease. Binding it needs the id in the
+    key, a protocol change; this test says so until that is made."""
+    prefix, endpoint = shared["bound"]
+    a = Connection(prefix, [endpoint], str(pki["agent-a"]))
+    b = Connection(prefix, [endpoint], str(pki["agent-b"]))
+    try:
+        lease = a.request("acquire", {"v": 1, "client": "agent-a"})["lease"]
+        assert b.request("acquire", {"v": 1, "client": "agent-a"})["lease"] == lease
+        a.request("release", {"v": 1, "lease": lease})
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.parametrize("name", ["agent-a", "agent-b"])
+def test_each_identity_of_a_shared_env_uses_it_and_its_own_token_ends_its_lease(pki, shared, name):
+    prefix, endpoint = shared["bound"]
+    env = RemoteEnv(prefix, [endpoint], client=name, zenoh_config=str(pki[name]))
+    try:
+        env.reset(seed=1)
+        env.step(np.zeros(2, np.float32))
+        assert env.status().holder == name
+    finally:
+        env.close()
+    holder = Connection(prefix, [endpoint], str(pki[name]))
+    try:
+        token = holder.session.liveliness().declare_token(f"{prefix}/clients/{name}")
+        time.sleep(0.5)
+        holder.request("acquire", {"v": 1, "client": name})
+        token.undeclare()  # as when the client dies: only its token tells the server
+        assert holder_within(holder, None, 5.0) is None, "the lease outlived its holder's token"
+    finally:
+        holder.close()
+
+
+@pytest.mark.skipif(not AGENT.is_file(), reason=f"no agent binary at {AGENT} (set AGENT_BIN)")
+def test_the_rust_agent_runs_episodes_on_a_shared_env_under_its_certificates_name(pki, shared):
+    prefix, endpoint = shared["bound"]
+    argv = [AGENT, "random", "--env", prefix, "--zenoh-config", pki["agent-b"], "--connect", endpoint]
+    argv += ["--client-id", "agent-b", "--episodes", 1]
+    done = subprocess.run(list(map(str, argv)), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
