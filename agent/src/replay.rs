@@ -340,14 +340,18 @@ impl Replay {
         if z.shape()[0] != len || len > capacity {
             return Err(err(format!("holds {} rows for len {len} and capacity {capacity}", z.shape()[0])));
         }
-        let grown = |mut v: Vec<f32>, width: usize| {
-            v.resize(capacity * width, 0.0);
-            v
+        // Zeroed allocations the size of the capacity, with the rows copied in: the pages past
+        // `len` stay untouched (as in `new`), where resizing a loaded vector would write them all.
+        let grown = |v: Vec<f32>, width: usize| {
+            let mut out = vec![0.0; capacity * width];
+            out[..v.len()].copy_from_slice(&v);
+            out
         };
         let flags = |name: &str| -> Result<Vec<u8>, ReplayError> {
-            let mut v = get(name)?.data().to_vec();
-            v.resize(capacity, 0);
-            Ok(v)
+            let data = get(name)?.data();
+            let mut out = vec![0; capacity];
+            out[..data.len()].copy_from_slice(data);
+            Ok(out)
         };
         Ok(Self {
             capacity,
