@@ -6,9 +6,10 @@
 For each env: a reset, warm-up steps, then `--steps` timed steps (an episode that ends is reset,
 outside the timing), and `--renders` timed calls of the env's `render_observation()` (rendering
 the camera now and turning the frame into the observation image; envs without it time
-`render()`). Actions: uniform in the action box, except on the Baxter task, where random joint
-deltas would end most episodes at the workspace box after a few refused (and nearly free) steps:
-there the scripted demonstrator's noisy actions move the arm every step.
+`render()`). Actions: uniform in the action box, or `--policy module:function`. On the Baxter task random
+joint deltas would end most episodes at the workspace box within a few steps, so `all` uses the
+scripted demonstrator's noisy actions there (`py_envs.baxter.demo:bench_policy`), which move the
+arm every step.
 
 The goals (on a 2-core machine with software rendering): cheetah's 64×64 render within
 3 ms, a twin step (settling, rendering and preprocessing included) within 20 ms.
@@ -16,6 +17,7 @@ The goals (on a 2-core machine with software rendering): cheetah's 64×64 render
 
 from __future__ import annotations
 
+import importlib
 import statistics
 import sys
 import time
@@ -23,35 +25,40 @@ import time
 import gymnasium
 import numpy as np
 
+from envserver import envload
 from envserver.cliargs import Parser, count, json_map, positive, seed
+from envserver.errors import UsageError
 
-# (label, env id, kwargs, goal: (what, limit in ms))
+# The paper's envs: (label, env id, kwargs, goal: (what, limit in ms), policy as module:function).
+# Named as strings only: the server imports an env package only through an id's namespace.
+TWIN_POLICY = "py_envs.baxter.demo:bench_policy"
 STANDARD = (
-    ("cheetah 320×240 -> 64", "py_envs/CheetahPixels-v0", {}, None),
-    ("cheetah direct 64", "py_envs/CheetahPixels-v0", {"direct_64": True}, ("render", 3.0)),
-    ("cheetah 320×240, shadows", "py_envs/CheetahPixels-v0", {"shadows": True}, None),
-    ("baxter twin", "py_envs/BaxterInsertionTwin-v0", {}, ("step", 20.0)),
+    ("cheetah 320×240 -> 64", "py_envs/CheetahPixels-v0", {}, None, None),
+    ("cheetah direct 64", "py_envs/CheetahPixels-v0", {"direct_64": True}, ("render", 3.0), None),
+    ("cheetah 320×240, shadows", "py_envs/CheetahPixels-v0", {"shadows": True}, None, None),
+    ("baxter twin", "py_envs/BaxterInsertionTwin-v0", {}, ("step", 20.0), TWIN_POLICY),
 )
 
 
-def _policy(env: gymnasium.Env, seed: int):
-    from py_envs.baxter.task import BaxterInsertionEnv  # numpy only: no simulator comes with it
-
-    if isinstance(env.unwrapped, BaxterInsertionEnv):
-        from py_envs.baxter.demo import ScriptedDemonstrator
-
-        demo = ScriptedDemonstrator(env.unwrapped.geometry, noise_std=0.01, aim_std=0.016, seed=seed)
-        return lambda obs: demo.act(obs["joints"])
-    env.action_space.seed(seed)
-    return lambda obs: env.action_space.sample()
-
-
-def measure(env_id: str, kwargs: dict, steps: int, renders: int, seed: int = 0) -> dict:
-    import py_envs  # noqa: F401 - registers the project's ids
-
-    env = gymnasium.make(env_id, **kwargs)
+def _policy(env: gymnasium.Env, seed: int, policy: str | None):
+    """Uniform actions in the box, or `module:function(env, seed)`'s act(obs)."""
+    if policy is None:
+        env.action_space.seed(seed)
+        return lambda obs: env.action_space.sample()
+    module, sep, name = policy.partition(":")
+    if not sep:
+        raise UsageError(f"--policy {policy!r}: write module:function, like {TWIN_POLICY}")
     try:
-        act = _policy(env, seed)
+        make = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise UsageError(f"--policy {policy}: {exc}") from None
+    return make(env, seed)
+
+
+def measure(env_id: str, kwargs: dict, steps: int, renders: int, seed: int = 0, policy: str | None = None) -> dict:
+    env = envload.make_env(env_id, kwargs)
+    try:
+        act = _policy(env, seed, policy)
         t0 = time.perf_counter()
         obs, _ = env.reset(seed=seed)
         resets = [time.perf_counter() - t0]
@@ -127,12 +134,18 @@ def main(argv: list[str]) -> int:
     p.add_argument("--steps", type=positive, default=300, metavar="N", help="timed steps per env (300)")
     p.add_argument("--renders", type=count, default=200, metavar="N", help="timed renders per env (200)")
     p.add_argument("--seed", type=seed, default=0, metavar="S", help="seed of the first reset (0)")
+    p.add_argument(
+        "--policy",
+        metavar="MODULE:FUNCTION",
+        help=f"actions from FUNCTION(env, seed), which returns act(obs) (default: uniform in the box; {TWIN_POLICY} "
+        "moves the Baxter arm every step)",
+    )
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
     args = p.parse_args(argv)
-    plan = STANDARD if args.env == "all" else ((args.env, args.env, args.env_kwargs, None),)
+    plan = STANDARD if args.env == "all" else ((args.env, args.env, args.env_kwargs, None, args.policy),)
     rows = []
-    for label, env_id, kwargs, goal in plan:
-        rows.append((label, measure(env_id, kwargs, args.steps, args.renders, args.seed), goal))
+    for label, env_id, kwargs, goal, policy in plan:
+        rows.append((label, measure(env_id, kwargs, args.steps, args.renders, args.seed, policy), goal))
         print(f"measured {label}", file=sys.stderr, flush=True)
     print(_table(rows, args.markdown))
     return 0

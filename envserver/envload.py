@@ -3,8 +3,10 @@
 ENV is one of
 - `module:Class` (a dotted module, then a callable in it that returns a gymnasium.Env; it gets
   `--env-kwargs`, and a TimeLimit when `--max-episode-steps` is given);
-- a Gymnasium id (`Pendulum-v1`, `py_envs/Mock-v0`): `py_envs` is imported first so its ids are
-  registered, then `gymnasium.make(ENV, **kwargs)`, with `max_episode_steps` when given.
+- a Gymnasium id (`Pendulum-v1`, `py_envs/Mock-v0`): when its namespace (`py_envs`) is also an
+  importable module, that module is imported first, so a package that registers its ids under its
+  own name needs nothing more; then `gymnasium.make(ENV, **kwargs)`, with `max_episode_steps` when
+  given. The server knows no env package by name.
 
 What the spec takes from the env, beyond its spaces:
 - `metadata["envserver_timeouts"] = {"reset_s": .., "step_s": ..}`: default bounds (command-line
@@ -97,12 +99,19 @@ def _import(module_name: str, env: str, env_id: str):
         raise EnvNotFound(f"{env}: importing {module_name} failed, no module named {missing!r}: {how}") from None
 
 
+def _import_namespace(env_id: str) -> None:
+    """Imports the module an id's namespace names, if there is one: it registers its ids then."""
+    namespace = env_id.partition("/")[0] if "/" in env_id else ""
+    if namespace.isidentifier() and importlib.util.find_spec(namespace) is not None:
+        importlib.import_module(namespace)
+
+
 def _registered(env: str) -> gymnasium.envs.registration.EnvSpec:
     """The registration of a Gymnasium id ENV (`module:EnvId` imports the module first), as gymnasium.make finds it."""
     module_name, sep, env_id = env.rpartition(":")
     if sep:
         _import(module_name, env, env_id)
-    importlib.import_module("py_envs")
+    _import_namespace(env_id)
     try:
         try:
             return gymnasium.spec(env_id)

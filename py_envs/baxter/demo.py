@@ -77,3 +77,9 @@ class ScriptedDemonstrator:
         if self.noise_std > 0:
             dq = dq + self.rng.normal(0.0, self.noise_std, dq.shape)
         return np.clip(dq, -MAX_ACTION, MAX_ACTION).astype(np.float32)
+
+
+def bench_policy(env, seed: int):
+    """`envserver bench --policy`: the demonstrator's noisy actions, which move the arm every step."""
+    demo = ScriptedDemonstrator(env.unwrapped.geometry, noise_std=0.01, aim_std=0.016, seed=seed)
+    return lambda obs: demo.act(obs["joints"])

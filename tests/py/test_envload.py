@@ -75,3 +75,18 @@ def test_an_ee_box_without_a_hard_envelope_gets_nil_for_it_in_canonical_order():
 def test_unknown_envs_fail_to_make():
     with pytest.raises(gymnasium.error.Error):
         envload.make_env("NoSuchEnv-v0")
+
+
+def test_an_id_whose_namespace_is_a_module_is_registered_by_importing_it(tmp_path, monkeypatch):
+    # The server knows no env package by name: a package that registers its ids under its own
+    # name is imported when one of them is asked for.
+    package = tmp_path / "rlenv_probe_envs"
+    package.mkdir()
+    (package / "__init__.py").write_text(
+        "import gymnasium\n"
+        "gymnasium.register('rlenv_probe_envs/Probe-v0', entry_point='gymnasium.envs.classic_control:PendulumEnv')\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    env = envload.make_env("rlenv_probe_envs/Probe-v0")
+    assert env.observation_space.shape == (3,)
+    env.close()
