@@ -2,9 +2,7 @@
 //!
 //! Ψ̄ is an MLP 400-400-latent (ReLU hidden, linear out) reading the state and the action and
 //! predicting the newest latent. With a stack of k latents `[z^{t−k+1}, …, z^t]` the state is
-//! rotated and the prediction appended (Eq. 4), so Ψ(z, a) is again a state. An [`Ensemble`] of
-//! bootstrapped members gives a mean and a spread (the paper names probabilistic dynamics as
-//! future work).
+//! rotated and the prediction appended (Eq. 4), so Ψ(z, a) is again a state.
 
 pub mod multistep;
 pub mod stack;
@@ -12,7 +10,6 @@ pub use multistep::{multistep_error, still_error, Trajectory};
 pub use stack::{stack_latents, Stack};
 
 use candle_core::{Device, Module, Result, Tensor};
-use rand::Rng;
 
 use crate::nn::{rng, safe_norm, Mlp, Params};
 use crate::optim::{Adam, AdamConfig};
@@ -152,55 +149,6 @@ pub fn rotate(z: &Tensor, newest: &Tensor, cfg: &DynamicsConfig) -> Result<Tenso
     match cfg.stack {
         1 => Ok(newest.clone()),
         k => Tensor::cat(&[&z.narrow(1, cfg.latent, (k - 1) * cfg.latent)?, newest], 1),
-    }
-}
-
-/// K bootstrapped Ψ members.
-pub struct Ensemble {
-    members: Vec<Dynamics>,
-}
-
-impl Ensemble {
-    /// K members with seeds `seed, seed + 1, …`.
-    pub fn new(cfg: DynamicsConfig, k: usize, seed: u64, device: &Device) -> Result<Self> {
-        assert!(k >= 1, "an ensemble needs at least one member");
-        let members = (0..k).map(|i| Dynamics::new(cfg.clone(), seed + i as u64, device)).collect::<Result<_>>()?;
-        Ok(Self { members })
-    }
-
-    /// The members.
-    pub fn members(&self) -> &[Dynamics] {
-        &self.members
-    }
-
-    /// One Adam step per member, each on its own bootstrap resample; returns the mean loss.
-    pub fn update(&mut self, z: &Tensor, a: &Tensor, target: &Tensor, r: &mut impl Rng) -> Result<f32> {
-        let idx = self.bootstrap_indices(z.dim(0)?, r);
-        let mut total = 0.0;
-        for (m, idx) in self.members.iter_mut().zip(idx) {
-            let idx = Tensor::new(idx, z.device())?;
-            total += m.update(&z.index_select(&idx, 0)?, &a.index_select(&idx, 0)?, &target.index_select(&idx, 0)?)?;
-        }
-        Ok(total / self.members.len() as f32)
-    }
-
-    /// Mean and standard deviation over members of Ψ̄(z, a), each `[B, latent]`.
-    pub fn predict(&self, z: &Tensor, a: &Tensor) -> Result<(Tensor, Tensor)> {
-        let preds = self.members.iter().map(|m| m.predict_latent(z, a)).collect::<Result<Vec<_>>>()?;
-        let stacked = Tensor::stack(&preds, 0)?;
-        let mean = stacked.mean(0)?;
-        let var = stacked.broadcast_sub(&mean)?.sqr()?.mean(0)?;
-        Ok((mean, var.sqrt()?))
-    }
-
-    /// The next state through the mean prediction.
-    pub fn next_state(&self, z: &Tensor, a: &Tensor) -> Result<Tensor> {
-        rotate(z, &self.predict(z, a)?.0, self.members[0].config())
-    }
-
-    /// The bootstrap: per member, `b` row indices drawn with replacement from `0..b`.
-    pub fn bootstrap_indices(&self, b: usize, r: &mut impl Rng) -> Vec<Vec<u32>> {
-        self.members.iter().map(|_| (0..b).map(|_| r.random_range(0..b as u32)).collect()).collect()
     }
 }
 
