@@ -31,24 +31,22 @@ def seconds(text: str) -> float:
     return value
 
 
-def positive(text: str) -> int:
+def _whole(text: str, least: int, hint: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value}: give at least 1")
+    if value < least:
+        raise argparse.ArgumentTypeError(f"{value}: {hint}")
     return value
+
+
+def positive(text: str) -> int:
+    return _whole(text, 1, "give at least 1")
 
 
 def count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value}: give 0 or more")
-    return value
+    return _whole(text, 0, "give 0 or more")
 
 
 def seed(text: str) -> int:

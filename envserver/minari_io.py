@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 
+from envserver.cliargs import Parser
 from envserver.recorder import _json as strict_json
 from envserver.recorder import leaves
 
@@ -519,9 +520,7 @@ def _spec_hash(text: str) -> str:
 
 
 def parser() -> argparse.ArgumentParser:
-    top = argparse.ArgumentParser(
-        prog="envserver", description="Convert `serve --record` recordings to and from Minari datasets."
-    )
+    top = Parser(prog="envserver", description="Convert `serve --record` recordings to and from Minari datasets.")
     sub = top.add_subparsers(dest="command", required=True)
     root_help = "where Minari keeps its datasets (default: $MINARI_DATASETS_PATH, else ~/.minari/datasets)"
 
