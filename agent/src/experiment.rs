@@ -23,16 +23,15 @@
 //! horizon = 3
 //! ```
 
-use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use indexmap::IndexMap;
 
 use crate::train::{RunConfig, RunDir};
 
+mod pool;
 mod procs;
 use procs::{start_servers, DieWithParent};
 
@@ -236,7 +235,7 @@ impl RunSpec {
     pub fn set_aside(&self) -> std::io::Result<Vec<PathBuf>> {
         let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let mut moved = Vec::new();
-        for name in [crate::train::METRICS, "log.txt"] {
+        for name in [crate::train::METRICS, crate::train::LOG] {
             let from = self.dir.join(name);
             if from.exists() {
                 let to = self.dir.join(format!("{name}.abandoned-{now}"));
@@ -284,99 +283,62 @@ pub fn run(
     }
     std::fs::create_dir_all(&cfg.out).map_err(|e| io(e, &cfg.out))?;
     let commit = commit(); // before the copy below touches a tracked file
-    let copy = cfg.out.join("experiment.toml");
+    let copy = cfg.out.join(CONFIG_COPY);
     std::fs::copy(file, &copy).map_err(|e| io(e, &copy))?;
-    let session_start = Instant::now();
-    let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let log = cfg.out.join("sessions.jsonl");
-    let record = |line: serde_json::Value| -> Result<(), ExperimentError> {
-        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&log).map_err(|e| io(e, &log))?;
-        std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes()).map_err(|e| io(e, &log))
-    };
-    record(serde_json::json!({
-        "event": "start",
-        "command": std::env::args().collect::<Vec<_>>().join(" "),
-        "commit": commit,
-        "started_unix": started,
-    }))?;
+    let session = Session::start(&cfg.out, &commit)?;
     let (_servers, endpoints) = start_servers(cfg, &cfg.out)?;
-    let queue = Arc::new(Mutex::new(runs.iter().cloned().collect::<VecDeque<_>>()));
-    let outcomes = Arc::new(Mutex::new(Vec::new()));
-    let total: u64 = runs.iter().map(|r| r.episodes).sum();
-    let bars = indicatif::MultiProgress::new();
-    let all = bars.add(indicatif::ProgressBar::new(total));
-    all.set_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes, all runs [{elapsed_precise}<{eta}]")
-            .expect("template"),
-    );
-    let active: Arc<Mutex<Vec<Option<RunSpec>>>> = Arc::new(Mutex::new(vec![None; cfg.envs.len()]));
-    let style = indicatif::ProgressStyle::with_template("  {prefix:32} {bar:20} {pos}/{len}").expect("template");
-    let worker_bars: Vec<_> =
-        cfg.envs.iter().map(|_| bars.add(indicatif::ProgressBar::new(0).with_style(style.clone()))).collect();
-    let workers: Vec<_> = cfg
-        .envs
-        .iter()
-        .enumerate()
-        .map(|(i, key)| {
-            let (queue, outcomes, active) = (queue.clone(), outcomes.clone(), active.clone());
-            let (key, connect, bin) = (key.clone(), endpoints[i].clone(), agent_bin.to_path_buf());
-            let bar = worker_bars[i].clone();
-            std::thread::spawn(move || loop {
-                let Some(r) = queue.lock().expect("queue").pop_front() else {
-                    bar.finish_and_clear();
-                    return;
-                };
-                bar.set_prefix(format!("{} seed {} ({key})", r.method, r.seed));
-                bar.set_length(r.episodes);
-                active.lock().expect("active")[i] = Some(r.clone());
-                let outcome = run_one(&r, &bin, &key, &connect, resume);
-                // A line per finished run, also where the bars are hidden (a log file, nohup).
-                let line =
-                    format!("{} seed {}: {} ({:.0} s)", outcome.method, outcome.seed, outcome.status, outcome.seconds);
-                match bar.is_hidden() {
-                    true => eprintln!("{line}"),
-                    false => bar.println(line),
-                }
-                active.lock().expect("active")[i] = None;
-                outcomes.lock().expect("outcomes").push(outcome);
-            })
-        })
-        .collect();
-    let mut logged = Instant::now();
-    while workers.iter().any(|w| !w.is_finished()) {
-        let done: u64 = runs.iter().map(|r| r.episodes_done().min(r.episodes)).sum();
-        all.set_position(done);
-        if all.is_hidden() && logged.elapsed() >= crate::progress::LOG_EVERY * 3 {
-            logged = Instant::now();
-            eprintln!("{done}/{total} episodes, all runs ({:.0} s)", session_start.elapsed().as_secs_f64());
-        }
-        for (bar, r) in worker_bars.iter().zip(active.lock().expect("active").iter()) {
-            if let Some(r) = r {
-                bar.set_position(r.episodes_done());
-            }
-        }
-        std::thread::sleep(Duration::from_millis(500));
-    }
-    for w in workers {
-        w.join().map_err(|_| ExperimentError::Io("a worker thread panicked".into()))?;
-    }
-    all.set_position(runs.iter().map(|r| r.episodes_done().min(r.episodes)).sum());
-    all.finish();
-    let outcomes = Arc::try_unwrap(outcomes).expect("workers joined").into_inner().expect("outcomes");
-    record(serde_json::json!({
-        "event": "end",
-        "started_unix": started,
-        "wall_time_s": session_start.elapsed().as_secs_f64(),
-        "runs": outcomes,
-    }))?;
+    let outcomes = pool::run_all(cfg, &runs, &endpoints, agent_bin, resume, session.began)?;
+    session.end(&outcomes)?;
     let failed: Vec<String> = outcomes
         .iter()
         .filter(|o| o.status.starts_with("failed"))
-        .map(|o| cfg.out.join(&o.method).join(format!("seed{}", o.seed)).join("log.txt").display().to_string())
+        .map(|o| cfg.out.join(&o.method).join(format!("seed{}", o.seed)).join(crate::train::LOG).display().to_string())
         .collect();
     match failed.is_empty() {
         true => Ok(outcomes),
         false => Err(ExperimentError::Runs { failed: failed.len(), total: outcomes.len(), logs: failed.join(", ") }),
+    }
+}
+
+/// The experiment file's copy in its output directory.
+pub const CONFIG_COPY: &str = "experiment.toml";
+/// One line per session in the output directory.
+pub const SESSIONS: &str = "sessions.jsonl";
+
+/// A session's lines in `OUT/sessions.jsonl`: `start` as it begins, `end` when it finishes.
+struct Session {
+    log: PathBuf,
+    began: Instant,
+    started_unix: u64,
+}
+
+impl Session {
+    fn start(out: &Path, commit: &str) -> Result<Self, ExperimentError> {
+        let started_unix =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let session = Self { log: out.join(SESSIONS), began: Instant::now(), started_unix };
+        session.record(serde_json::json!({
+            "event": "start",
+            "command": std::env::args().collect::<Vec<_>>().join(" "),
+            "commit": commit,
+            "started_unix": started_unix,
+        }))?;
+        Ok(session)
+    }
+
+    fn end(&self, outcomes: &[RunOutcome]) -> Result<(), ExperimentError> {
+        self.record(serde_json::json!({
+            "event": "end",
+            "started_unix": self.started_unix,
+            "wall_time_s": self.began.elapsed().as_secs_f64(),
+            "runs": outcomes,
+        }))
+    }
+
+    fn record(&self, line: serde_json::Value) -> Result<(), ExperimentError> {
+        let io = |e: std::io::Error| ExperimentError::Io(format!("{}: {e}", self.log.display()));
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&self.log).map_err(io)?;
+        std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes()).map_err(io)
     }
 }
 
@@ -420,9 +382,9 @@ fn run_one(r: &RunSpec, bin: &Path, key: &str, connect: &[String], resume: bool)
             );
         }
         std::fs::create_dir_all(&r.dir)?;
-        let flags = r.dir.join("train.toml");
+        let flags = r.dir.join(crate::train::FLAGS);
         std::fs::write(&flags, toml::to_string(&r.flags).map_err(std::io::Error::other)?)?;
-        let log = std::fs::OpenOptions::new().create(true).append(true).open(r.dir.join("log.txt"))?;
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(r.dir.join(crate::train::LOG))?;
         let mut cmd = Command::new(bin);
         cmd.die_with_parent();
         cmd.arg("train").arg("--config").arg(&flags).args(["--env", key, "--seed", &r.seed.to_string()]);
@@ -437,7 +399,7 @@ fn run_one(r: &RunSpec, bin: &Path, key: &str, connect: &[String], resume: bool)
     })();
     match result {
         Ok(s) if s.success() => outcome("done".into()),
-        Ok(s) => outcome(format!("failed ({s}): {}", last_error(&r.dir.join("log.txt")))),
+        Ok(s) => outcome(format!("failed ({s}): {}", last_error(&r.dir.join(crate::train::LOG)))),
         Err(e) => outcome(format!("failed ({e})")),
     }
 }

@@ -4,7 +4,8 @@
 //!
 //! One module per idea of the paper: [`embedding`] (E, D; Eqs. 1–2), [`dynamics`] (Ψ;
 //! Eqs. 3–5), [`ddpg`] (π, Q or V; Eqs. 6–10), [`explore`] (noise and trajectory optimisation;
-//! Eqs. 11–12), [`replay`]; [`train`] is Algorithm 1 and [`experiment`] runs methods × seeds.
+//! Eqs. 11–12), [`safety`] (the filter that keeps executed actions inside the boxes), [`replay`];
+//! [`train`] is Algorithm 1 and [`experiment`] runs methods × seeds.
 //! [`env`] is the protocol client every other part acts through.
 #![warn(missing_docs)]
 
@@ -23,7 +24,9 @@ pub mod nn;
 pub mod optim;
 pub mod pretrain;
 pub mod progress;
+mod qp;
 pub mod replay;
 pub mod report;
+pub mod safety;
 pub mod tfevents;
 pub mod train;

@@ -1,11 +1,11 @@
 //! Forward kinematics, Jacobians and the spec's boxes (`agent::kinematics`), and the safety filter
-//! (`agent::explore::filter`) on Baxter's right arm built from the URDF numbers in docs/BAXTER.md.
+//! (`agent::safety`) on Baxter's right arm built from the URDF numbers in docs/BAXTER.md.
 
 use std::f64::consts::FRAC_PI_2;
 
 use agent::env::{encode_f64, Constraint, DType, EnvSpec, Link, LinkKind, Map, Space, Timeouts, Tool};
-use agent::explore::filter::{FilterConfig, FilterError, SafetyFilter};
 use agent::kinematics::{Chain, ConstraintError, EeBox, JointBox};
+use agent::safety::{FilterConfig, FilterError, SafetyFilter};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 

@@ -6,8 +6,8 @@
 mod common;
 
 use agent::env::{encode_f64, DType, Map, Value, ZenohEnv};
-use agent::explore::filter::SafetyFilter;
 use agent::kinematics::{EeBox, JointBox};
+use agent::safety::SafetyFilter;
 use common::*;
 
 const TWIN: &str = "py_envs/BaxterInsertionTwin-v0";

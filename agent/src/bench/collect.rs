@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use rand::SeedableRng;
 
+use super::BenchError;
 use crate::env::{ClientConfig, ZenohEnv};
 use crate::explore::ExploreKind;
 use crate::train::{Encoder, RunConfig, Trainer};
@@ -60,16 +61,16 @@ impl CollectRow {
     }
 }
 
-fn random_row(c: &CollectBenchConfig) -> Result<CollectRow, String> {
-    let mut env = ZenohEnv::connect(&c.env, c.client.clone()).map_err(|e| e.to_string())?;
+fn random_row(c: &CollectBenchConfig) -> Result<CollectRow, BenchError> {
+    let mut env = ZenohEnv::connect(&c.env, c.client.clone())?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let mut row = CollectRow { name: "env only (random actions)".into(), steps: 0, env: 0.0, embed: 0.0, plan: 0.0 };
     for k in 0..c.episodes {
-        env.reset(Some(k)).map_err(|e| e.to_string())?;
+        env.reset(Some(k))?;
         loop {
             let a = env.spec().action_space.sample(&mut rng);
             let t = Instant::now();
-            let step = env.step(a).map_err(|e| e.to_string())?;
+            let step = env.step(a)?;
             row.env += t.elapsed().as_secs_f64();
             row.steps += 1;
             if step.terminated || step.truncated {
@@ -77,20 +78,20 @@ fn random_row(c: &CollectBenchConfig) -> Result<CollectRow, String> {
             }
         }
     }
-    env.release().map_err(|e| e.to_string())?;
+    env.release()?;
     Ok(row)
 }
 
-fn explorer_row(c: &CollectBenchConfig, name: &str) -> Result<CollectRow, String> {
+fn explorer_row(c: &CollectBenchConfig, name: &str) -> Result<CollectRow, BenchError> {
     let (explore, constrained) = match name {
         "ou" => (ExploreKind::Ou, true),
         "gaussian" => (ExploreKind::Gaussian, true),
         "trajopt-unconstrained" => (ExploreKind::Trajopt, false),
         "trajopt-constrained" => (ExploreKind::Trajopt, true),
         other => {
-            return Err(format!(
+            return Err(BenchError::Settings(format!(
                 "unknown explorer {other:?}: choose from ou, gaussian, trajopt-unconstrained, trajopt-constrained"
-            ))
+            )))
         }
     };
     let run = RunConfig {
@@ -104,34 +105,37 @@ fn explorer_row(c: &CollectBenchConfig, name: &str) -> Result<CollectRow, String
         obs_key: c.obs_key.clone(),
         ..RunConfig::default()
     };
-    let env = ZenohEnv::connect(&c.env, c.client.clone()).map_err(|e| e.to_string())?;
+    let env = ZenohEnv::connect(&c.env, c.client.clone())?;
     let encoder = match (&c.embedding, c.image_key.as_str()) {
         (None, "none") => None,
         (None, key) => Some(fresh_embedding(&env, key, c.stack)?),
         (Some(_), _) => None,
     };
-    let mut trainer = Trainer::from_config_with(&run, env, encoder).map_err(|e| e.to_string())?;
+    let mut trainer = Trainer::from_config_with(&run, env, encoder)?;
     let mut row = CollectRow { name: name.into(), steps: 0, env: 0.0, embed: 0.0, plan: 0.0 };
     for _ in 0..c.episodes {
-        let m = trainer.episode().map_err(|e| e.to_string())?;
+        let m = trainer.episode()?;
         (row.env, row.embed, row.plan) = (row.env + m.time_env, row.embed + m.time_embed, row.plan + m.time_plan);
         row.steps = m.env_steps;
     }
-    trainer.env.release().map_err(|e| e.to_string())?;
+    trainer.env.release()?;
     Ok(row)
 }
 
-fn fresh_embedding(env: &ZenohEnv, key: &str, stack: usize) -> Result<Encoder, String> {
-    let space = env.spec().observation_space.get(key).ok_or_else(|| format!("the observation has no entry {key:?}"))?;
-    let shape = space.box_shape().ok_or("the image entry is not a box")?;
-    let [h, w, 3] = shape[..] else { return Err(format!("{key} is not an H×W×3 image: {shape:?}")) };
+fn fresh_embedding(env: &ZenohEnv, key: &str, stack: usize) -> Result<Encoder, BenchError> {
+    let space = env.spec().observation_space.get(key);
+    let space = space.ok_or_else(|| BenchError::Settings(format!("the observation has no entry {key:?}")))?;
+    let shape = space.box_shape().ok_or_else(|| BenchError::Settings("the image entry is not a box".into()))?;
+    let [h, w, 3] = shape[..] else {
+        return Err(BenchError::Settings(format!("{key} is not an H×W×3 image: {shape:?}")));
+    };
     let cfg = crate::embedding::EmbeddingConfig { image: [h, w], ..Default::default() };
-    let tcn = crate::embedding::Tcn::new(cfg, 0, &candle_core::Device::Cpu).map_err(|e| e.to_string())?;
+    let tcn = crate::embedding::Tcn::new(cfg, 0, &candle_core::Device::Cpu)?;
     Ok(Encoder::Image { key: Some(key.into()), tcn: Box::new(tcn), stack })
 }
 
 /// The baseline row, then one row per explorer.
-pub fn run(c: &CollectBenchConfig) -> Result<Vec<CollectRow>, String> {
+pub fn run(c: &CollectBenchConfig) -> Result<Vec<CollectRow>, BenchError> {
     let mut rows = vec![random_row(c)?];
     for name in &c.explorers {
         rows.push(explorer_row(c, name)?);

@@ -116,7 +116,7 @@ pub fn torch_rates(
     script: &std::path::Path,
     cfg: &LearnBenchConfig,
     threads: usize,
-) -> std::result::Result<Rates, String> {
+) -> std::result::Result<Rates, super::BenchError> {
     let args = [
         "--config".to_owned(),
         serde_json::to_string(cfg).expect("config serialises"),
@@ -125,7 +125,8 @@ pub fn torch_rates(
     ];
     let stdout = super::run_torch(python, script, &args, threads)?;
     let line = String::from_utf8_lossy(&stdout);
-    serde_json::from_str(line.trim()).map_err(|e| format!("bad output from the torch script: {e}: {line}"))
+    serde_json::from_str(line.trim())
+        .map_err(|e| super::BenchError::Baseline(format!("bad output from the torch script: {e}: {line}")))
 }
 
 /// The table `agent bench learn` prints.

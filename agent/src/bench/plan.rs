@@ -8,6 +8,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
+use super::BenchError;
+
 use candle_core::{Device, Result};
 
 use crate::ddpg::{CriticKind, Ddpg, DdpgConfig};
@@ -84,19 +86,17 @@ fn time_calls(explorer: &mut TrajOpt, nets: Nets, calls: usize) -> Result<(f64, 
 }
 
 /// Times the candle planners; `spec` supplies the constraints (else the action box only).
-pub fn candle_rows(spec: &EnvSpec, horizons: &[usize], calls: usize) -> Result<Vec<PlanRow>> {
+pub fn candle_rows(spec: &EnvSpec, horizons: &[usize], calls: usize) -> std::result::Result<Vec<PlanRow>, BenchError> {
     let (ddpg, psi) = networks()?;
     let nets = Nets { ddpg: &ddpg, psi: &psi };
     let mut rows = Vec::new();
     for &h in horizons {
-        let fail = |e: crate::explore::trajopt::TrajOptError| candle_core::Error::Msg(e.to_string());
-        let mut reference =
-            TrajOpt::new(spec, TrajOptConfig { fast: false, ..TrajOptConfig::paper(h, false) }).map_err(fail)?;
-        let mut free = TrajOpt::new(spec, TrajOptConfig::paper(h, false)).map_err(fail)?;
-        let mut boxed = TrajOpt::new(spec, TrajOptConfig::paper(h, true)).map_err(fail)?;
+        let mut reference = TrajOpt::new(spec, TrajOptConfig { fast: false, ..TrajOptConfig::paper(h, false) })?;
+        let mut free = TrajOpt::new(spec, TrajOptConfig::paper(h, false))?;
+        let mut boxed = TrajOpt::new(spec, TrajOptConfig::paper(h, true))?;
         let mut lp_cfg = TrajOptConfig::paper(h, true);
         lp_cfg.scp.curvature = false;
-        let mut linear = TrajOpt::new(spec, lp_cfg).map_err(fail)?;
+        let mut linear = TrajOpt::new(spec, lp_cfg)?;
         let (candle_ms, _, _) = time_calls(&mut reference, nets, calls)?;
         let (unconstrained_ms, free_value, _) = time_calls(&mut free, nets, calls)?;
         let (constrained_ms, boxed_value, boxed_out) = time_calls(&mut boxed, nets, calls)?;
@@ -124,14 +124,14 @@ pub fn torch_ms(
     horizons: &[usize],
     calls: usize,
     dir: &Path,
-) -> std::result::Result<BTreeMap<usize, f64>, String> {
-    let (ddpg, psi) = networks().map_err(|e| e.to_string())?;
+) -> std::result::Result<BTreeMap<usize, f64>, BenchError> {
+    let (ddpg, psi) = networks()?;
     let mut tensors = ddpg.actor.params.tensors("actor.");
     tensors.extend(ddpg.critic.params.tensors("critic."));
     tensors.extend(psi.params().tensors("psi."));
-    std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
+    std::fs::create_dir_all(dir).map_err(|source| BenchError::Io { path: dir.to_path_buf(), source })?;
     let weights = dir.join("plan-bench.safetensors");
-    candle_core::safetensors::save(&tensors, &weights).map_err(|e| e.to_string())?;
+    candle_core::safetensors::save(&tensors, &weights)?;
     let list: Vec<String> = horizons.iter().map(usize::to_string).collect();
     let args = [
         "--weights".to_owned(),
@@ -142,7 +142,8 @@ pub fn torch_ms(
         calls.to_string(),
     ];
     let stdout = super::run_torch(python, script, &args, 1)?;
-    let map: BTreeMap<String, f64> = serde_json::from_slice(&stdout).map_err(|e| format!("bad torch output: {e}"))?;
+    let map: BTreeMap<String, f64> =
+        serde_json::from_slice(&stdout).map_err(|e| BenchError::Baseline(format!("bad torch output: {e}")))?;
     Ok(map.into_iter().filter_map(|(k, v)| k.parse().ok().map(|h| (h, v))).collect())
 }
 

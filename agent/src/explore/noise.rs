@@ -23,9 +23,14 @@
 //! bound: `results/baxter/ou-dt/diagnose-seed0.txt`), and dt cannot change that. Runs stored
 //! before the flag keep dt 1 ([`crate::train::RunConfig`]).
 
+use std::time::Duration;
+
 use rand::SeedableRng;
+
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+
+use super::{policy, Explorer, Nets, Proposal, StepContext};
 
 /// The default OU time step (module docs: why 0.01 and not rllab's 1).
 pub const OU_DT: f64 = 0.01;
@@ -137,6 +142,38 @@ impl Noise for Gaussian {
     fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
         self.rng = serde_json::from_value(state["rng"].clone()).map_err(|e| format!("Gaussian rng: {e}"))?;
         Ok(())
+    }
+}
+
+/// An explorer executing `clip(π(z) + noise, −1, 1)` with any [`Noise`].
+pub struct NoiseExplorer<N: Noise> {
+    name: String,
+    noise: N,
+}
+
+impl<N: Noise> NoiseExplorer<N> {
+    /// Wraps a noise process.
+    pub fn new(name: &str, noise: N) -> Self {
+        Self { name: name.into(), noise }
+    }
+}
+
+impl<N: Noise> Explorer for NoiseExplorer<N> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn reset(&mut self) {
+        self.noise.reset();
+    }
+    fn propose(&mut self, nets: Nets, ctx: &StepContext) -> candle_core::Result<Proposal> {
+        let pi = policy(nets, ctx.z)?;
+        Ok(Proposal { action: self.noise.perturb(&pi), policy: pi, gain: None, planning: Duration::ZERO })
+    }
+    fn state(&self) -> serde_json::Value {
+        self.noise.state()
+    }
+    fn restore(&mut self, state: &serde_json::Value) -> std::result::Result<(), String> {
+        self.noise.restore(state)
     }
 }
 

@@ -20,9 +20,9 @@
 use clarabel::algebra::CscMatrix;
 
 use super::ascent::{Outcome, ValueGrad};
-use super::qp::Qp;
 use super::scp_model::{curvature, curvature_pattern, curvature_values, fill_jacobians, model_gain, pattern};
 use crate::action::ActionScale;
+use crate::qp::Qp;
 
 /// Forward kinematics of the constrained point and its Jacobian (3 rows of n, row-major).
 pub type Kinematics = dyn Fn(&[f64]) -> ([f64; 3], Vec<f64>) + Send + Sync;
@@ -233,23 +233,12 @@ impl Scp {
             if predicted <= self.cfg.tolerance * value.abs().max(1e-3) && violation <= 0.0 {
                 break;
             }
-            let mut candidate = shifted(&plan, &step, &lower, &upper);
-            let mut cand_violation = limits.violation(&candidate);
-            // A step to a boundary can end just outside it, by the kinematics' curvature that
-            // the linearised rows miss: take the feasible part of the step (kinematics only, no
-            // objective evaluation) rather than shrinking the region for it.
-            let mut t = 1.0;
-            if cand_violation > 0.0 {
-                inset = (2.0 * cand_violation).max(inset).min(MAX_INSET);
-            } else {
-                inset /= 2.0;
-            }
-            while violation <= 0.0 && cand_violation > 0.0 && t > 0.1 {
-                t *= 0.5;
-                let part: Vec<f64> = step.iter().map(|d| d * t).collect();
-                candidate = shifted(&plan, &part, &lower, &upper);
-                cand_violation = limits.violation(&candidate);
-            }
+            let (candidate, cand_violation, t, overshoot) =
+                feasible_part(&plan, &step, (&lower, &upper), limits, violation);
+            inset = match overshoot > 0.0 {
+                true => (2.0 * overshoot).max(inset).min(MAX_INSET),
+                false => inset / 2.0,
+            };
             let predicted = if t < 1.0 { model_gain(&grad, &step, sigma, t) } else { predicted };
             let (v, g) = f(&candidate)?;
             evaluations += 1;
@@ -331,8 +320,20 @@ impl Scp {
         bounds: (&[f64], &[f64]),
     ) -> Option<(Vec<f64>, f64)> {
         let Model { trust, sigma, inset } = model;
+        let (q, scale) = self.linear_term(grad, limits);
+        let p_values = curvature_values(&self.p_pattern, sigma / scale, &limits.scale.half, self.n);
+        let mut values = self.a_pattern.nzval.clone();
+        let b = self.rows(plan, limits, trust, inset, bounds, &mut values);
+        let (a_pattern, p_pattern) = (&self.a_pattern, &self.p_pattern);
+        let x = self.qp.solve(&p_values, &q, &values, &b, || (p_pattern.clone(), a_pattern.clone()));
+        self.solves += 1;
+        Some(step_of(self.n, self.steps, x?, grad, limits, sigma))
+    }
+
+    /// The QP's linear term (minimised, so the gain's negative) over `δq`, and the factor it was
+    /// divided by where slacks are penalised.
+    fn linear_term(&self, grad: &[f32], limits: &Limits) -> (Vec<f64>, f64) {
         let (n, s) = (self.n, self.steps);
-        let targets = limits.targets(plan);
         // Objective: maximise g·Δa with Δa_k = (δq_{k+1} − δq_k) / half.
         let mut q = vec![0.0; self.vars()];
         for k in 0..s {
@@ -354,11 +355,24 @@ impl Scp {
             q[..n * s].iter_mut().for_each(|c| *c /= scale);
             q[n * s..].iter_mut().for_each(|c| *c = self.cfg.slack_penalty);
         }
-        let p_values = curvature_values(&self.p_pattern, sigma / scale, &limits.scale.half, n);
-        let mut values = self.a_pattern.nzval.clone();
+        (q, scale)
+    }
+
+    /// The constraint rows' right-hand sides, in the pattern's order; writes the Jacobians of
+    /// the Cartesian rows into `values`.
+    fn rows(
+        &self,
+        plan: &[f32],
+        limits: &Limits,
+        trust: f64,
+        inset: f64,
+        bounds: (&[f64], &[f64]),
+        values: &mut [f64],
+    ) -> Vec<f64> {
+        let (n, s) = (self.n, self.steps);
+        let targets = limits.targets(plan);
         let mut b = Vec::with_capacity(self.a_pattern.m);
-        // Rows, in `pattern`'s order. (1) Action box ∩ trust region on Δa_k, as bounds on
-        // δq_{k+1} − δq_k scaled by half.
+        // (1) Action box ∩ trust region on Δa_k, as bounds on δq_{k+1} − δq_k scaled by half.
         for k in 0..s {
             for i in 0..n {
                 let (j, a) = (k * n + i, plan[k * n + i] as f64);
@@ -386,24 +400,10 @@ impl Scp {
                 }
                 jac_values.push(j);
             }
-            fill_jacobians(&self.a_pattern, &mut values, &jac_values, n, s);
+            fill_jacobians(&self.a_pattern, values, &jac_values, n, s);
             b.extend(std::iter::repeat_n(0.0, 3 * s)); // (4) ξ ≥ 0
         }
-        let (a_pattern, p_pattern) = (&self.a_pattern, &self.p_pattern);
-        let x = self.qp.solve(&p_values, &q, &values, &b, || (p_pattern.clone(), a_pattern.clone()));
-        self.solves += 1;
-        let x = x?;
-        let mut step = vec![0.0; n * s];
-        let mut predicted = 0.0;
-        for k in 0..s {
-            for i in 0..n {
-                let prev = if k > 0 { x[(k - 1) * n + i] } else { 0.0 };
-                let d = (x[k * n + i] - prev) / limits.scale.half[i];
-                step[k * n + i] = d;
-                predicted += grad[k * n + i] as f64 * d - 0.5 * sigma * d * d;
-            }
-        }
-        Some((step, predicted))
+        b
     }
 }
 
@@ -431,6 +431,48 @@ fn back_off(plan: &[f32], limits: &Limits) -> Option<Vec<f32>> {
         }
     }
     (limits.violation(&still) == 0.0).then_some(still)
+}
+
+/// The plan's step Δa (normalised units, `s` steps of `n`) from the QP's solution over `δq`, and
+/// the gain the model predicts for it.
+fn step_of(n: usize, s: usize, x: &[f64], grad: &[f32], limits: &Limits, sigma: f64) -> (Vec<f64>, f64) {
+    let mut step = vec![0.0; n * s];
+    let mut predicted = 0.0;
+    for k in 0..s {
+        for i in 0..n {
+            let prev = if k > 0 { x[(k - 1) * n + i] } else { 0.0 };
+            let d = (x[k * n + i] - prev) / limits.scale.half[i];
+            step[k * n + i] = d;
+            predicted += grad[k * n + i] as f64 * d - 0.5 * sigma * d * d;
+        }
+    }
+    (step, predicted)
+}
+
+/// The step from `plan` (clipped to `bounds`), or, where it ends outside the boxes from a
+/// feasible plan, the longest of its halvings (down to a tenth) that stays inside: a step to a
+/// boundary can end just outside it by the kinematics' curvature that the linearised rows miss,
+/// and taking the feasible part (kinematics only, no objective evaluation) is cheaper than
+/// shrinking the region for it. Returns the candidate, its violation, the fraction taken and
+/// the whole step's violation.
+fn feasible_part(
+    plan: &[f32],
+    step: &[f64],
+    bounds: (&[f64], &[f64]),
+    limits: &Limits,
+    violation: f64,
+) -> (Vec<f32>, f64, f64, f64) {
+    let mut candidate = shifted(plan, step, bounds.0, bounds.1);
+    let mut cand_violation = limits.violation(&candidate);
+    let whole = cand_violation;
+    let mut t = 1.0;
+    while violation <= 0.0 && cand_violation > 0.0 && t > 0.1 {
+        t *= 0.5;
+        let part: Vec<f64> = step.iter().map(|d| d * t).collect();
+        candidate = shifted(plan, &part, bounds.0, bounds.1);
+        cand_violation = limits.violation(&candidate);
+    }
+    (candidate, cand_violation, t, whole)
 }
 
 #[cfg(test)]

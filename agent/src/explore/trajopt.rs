@@ -1,107 +1,19 @@
-//! One interface for every explorer (Algorithm 1's "propose an action" step): OU and Gaussian
-//! noise, and latent trajectory optimisation unconstrained (paper-faithful: L-BFGS, action box
-//! by projection) or constrained (SCP with Clarabel, joint and Cartesian boxes). Constraint
-//! handling at execution time is the safety filter's job, kept apart so ablations can separate
-//! exploration from safety.
+//! Latent trajectory optimisation as an explorer (paper Sec. III-D, Eqs. 11–12): plan H+1
+//! actions from the current latent through Ψ and execute the first. Unconstrained is the paper's
+//! planner (L-BFGS, action box by projection); constrained is SCP with Clarabel inside the
+//! spec's joint and Cartesian boxes.
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use candle_core::{Result, Tensor};
+use candle_core::Result;
 
 use super::ascent::{self, AscentConfig};
-use super::noise::Noise;
 use super::objective::{Objective, Problem, Weights};
 use super::scp::{EeLimit, Limits, Scp, ScpConfig};
+use super::{policy, Explorer, Nets, Proposal, StepContext};
 use crate::action::ActionScale;
-use crate::ddpg::Ddpg;
-use crate::dynamics::Dynamics;
 use crate::env::EnvSpec;
 use crate::kinematics::{ConstraintError, EeBox, JointBox};
-
-/// The learned networks an explorer may use.
-#[derive(Clone, Copy)]
-pub struct Nets<'a> {
-    /// Actor and critic.
-    pub ddpg: &'a Ddpg,
-    /// Ψ.
-    pub psi: &'a Dynamics,
-}
-
-/// What the explorer sees at a step.
-pub struct StepContext<'a> {
-    /// The latent state.
-    pub z: &'a [f32],
-    /// The joints now, for envs with a joint box (env units).
-    pub joints: Option<&'a [f64]>,
-}
-
-/// What an explorer proposes.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Proposal {
-    /// The action to execute (before the safety filter), normalised units.
-    pub action: Vec<f32>,
-    /// π(z), for the ‖a_plan − π(z)‖ diagnostic.
-    pub policy: Vec<f32>,
-    /// Objective before and after planning, when the explorer plans.
-    pub gain: Option<(f64, f64)>,
-    /// Time spent planning.
-    pub planning: Duration,
-}
-
-/// An exploration strategy.
-pub trait Explorer {
-    /// A short name for logs (`ou`, `trajopt-constrained`, …).
-    fn name(&self) -> &str;
-    /// Starts an episode.
-    fn reset(&mut self);
-    /// The action to try at this step.
-    fn propose(&mut self, nets: Nets, ctx: &StepContext) -> Result<Proposal>;
-    /// What must survive a checkpoint between episodes (RNG states); `null` when nothing.
-    fn state(&self) -> serde_json::Value {
-        serde_json::Value::Null
-    }
-    /// Restores an [`Explorer::state`].
-    fn restore(&mut self, _state: &serde_json::Value) -> std::result::Result<(), String> {
-        Ok(())
-    }
-}
-
-fn policy(nets: Nets, z: &[f32]) -> Result<Vec<f32>> {
-    let t = Tensor::from_slice(z, (1, z.len()), nets.psi.params().device())?;
-    nets.ddpg.act(&t)?.flatten_all()?.to_vec1()
-}
-
-/// `clip(π(z) + noise, −1, 1)` with any [`Noise`].
-pub struct NoiseExplorer<N: Noise> {
-    name: String,
-    noise: N,
-}
-
-impl<N: Noise> NoiseExplorer<N> {
-    /// Wraps a noise process.
-    pub fn new(name: &str, noise: N) -> Self {
-        Self { name: name.into(), noise }
-    }
-}
-
-impl<N: Noise> Explorer for NoiseExplorer<N> {
-    fn name(&self) -> &str {
-        &self.name
-    }
-    fn reset(&mut self) {
-        self.noise.reset();
-    }
-    fn propose(&mut self, nets: Nets, ctx: &StepContext) -> Result<Proposal> {
-        let pi = policy(nets, ctx.z)?;
-        Ok(Proposal { action: self.noise.perturb(&pi), policy: pi, gain: None, planning: Duration::ZERO })
-    }
-    fn state(&self) -> serde_json::Value {
-        self.noise.state()
-    }
-    fn restore(&mut self, state: &serde_json::Value) -> std::result::Result<(), String> {
-        self.noise.restore(state)
-    }
-}
 
 /// Why a trajectory optimiser could not be set up for an env.
 #[derive(Debug, thiserror::Error)]
@@ -294,62 +206,4 @@ impl Explorer for TrajOpt {
             planning: t0.elapsed(),
         })
     }
-}
-
-/// Which explorer to build (the CLI's `--explore`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum ExploreKind {
-    /// Ornstein-Uhlenbeck noise (paper σ 0.5, θ 0.15).
-    Ou,
-    /// Gaussian noise.
-    Gaussian,
-    /// Latent trajectory optimisation.
-    Trajopt,
-}
-
-/// Everything that picks and sets up an explorer.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ExploreConfig {
-    /// Which explorer.
-    pub kind: ExploreKind,
-    /// OU σ or Gaussian σ (normalised units).
-    pub sigma: f64,
-    /// OU θ.
-    pub theta: f64,
-    /// OU time step dt (the paper gives none; docs/DESIGN.md §7.8).
-    #[serde(default = "one")]
-    pub dt: f64,
-    /// Trajectory optimisation settings (`constrained` chooses SCP or L-BFGS).
-    pub trajopt: TrajOptConfig,
-}
-
-impl ExploreConfig {
-    /// The paper's settings for `kind`, with our OU dt ([`super::OU_DT`]; the paper gives none).
-    pub fn paper(kind: ExploreKind, horizon: usize, constrained: bool) -> Self {
-        Self { kind, sigma: 0.5, theta: 0.15, dt: super::OU_DT, trajopt: TrajOptConfig::paper(horizon, constrained) }
-    }
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-/// Builds the configured explorer for an env.
-pub fn build(spec: &EnvSpec, cfg: &ExploreConfig, seed: u64) -> std::result::Result<Box<dyn Explorer>, TrajOptError> {
-    let dim = spec
-        .action_space
-        .box_shape()
-        .map(|s| s.iter().product())
-        .ok_or_else(|| TrajOptError::Spec("a box action space is needed".into()))?;
-    Ok(match cfg.kind {
-        ExploreKind::Ou => Box::new(NoiseExplorer::new(
-            "ou",
-            super::noise::OrnsteinUhlenbeck::new(dim, cfg.theta, cfg.sigma, cfg.dt, seed),
-        )),
-        ExploreKind::Gaussian => {
-            Box::new(NoiseExplorer::new("gaussian", super::noise::Gaussian::new(dim, cfg.sigma, seed)))
-        }
-        ExploreKind::Trajopt => Box::new(TrajOpt::new(spec, cfg.trajopt.clone())?),
-    })
 }

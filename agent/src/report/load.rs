@@ -6,8 +6,7 @@ use std::path::{Path, PathBuf};
 
 use super::{Episode, Experiment, Method, ReportError, Run};
 
-/// The file every run writes.
-const METRICS: &str = "metrics.csv";
+use crate::train::METRICS;
 
 /// Loads the experiment in `dir`.
 ///

@@ -47,101 +47,19 @@ impl Trainer {
         let spec = env.spec().clone();
         let (low, high) = spec.action_space.box_bounds().ok_or_else(|| config_err("DDPG needs a box action space"))?;
         let m = low.len();
-        match cfg.plan_radius {
-            Some(r) if r.is_nan() || r <= 0.0 => {
-                return Err(config_err(format!("--plan-radius must be above 0, not {r}")))
-            }
-            Some(_) if cfg.explore != ExploreKind::Trajopt || !cfg.constrained => {
-                return Err(config_err(
-                    "--plan-radius bounds the constrained planner: pass --explore trajopt --constrained true",
-                ))
-            }
-            _ => {}
-        }
-        let mut trajopt =
-            TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
-        trajopt.scp.radius = cfg.plan_radius;
-        trajopt.scp.curvature = cfg.plan_curvature;
-        let explore = ExploreConfig {
-            trajopt,
-            sigma: cfg.sigma,
-            theta: cfg.theta,
-            dt: cfg.ou_dt,
-            ..ExploreConfig::paper(cfg.explore, cfg.horizon, cfg.constrained)
-        };
-        let explorer = crate::explore::build(&spec, &explore, seed_for(cfg.seed, "explore")).map_err(config_err)?;
-        let filter =
-            match cfg.filter {
-                true => Some(crate::explore::filter::SafetyFilter::from_spec(&spec).map_err(config_err)?.ok_or_else(
-                    || config_err("--filter true needs an env with a joint_box (position-delta control)"),
-                )?),
-                false => None,
-            };
-        let pretrained = match &cfg.embedding {
-            Some(dir) => Some(crate::pretrain::Pretrained::load(dir).map_err(config_err)?),
-            None => None,
-        };
-        let (named, pretrained_psi) = match pretrained {
-            Some(p) => {
-                if p.spec_sha256 != spec.hash() {
-                    eprintln!(
-                        "agent: note: the embedding in {} was pretrained on recordings of another env spec",
-                        cfg.embedding.as_ref().expect("given").display()
-                    );
-                }
-                let enc = Encoder::Image { key: p.cfg.image_key.clone(), tcn: Box::new(p.tcn), stack: p.cfg.stack };
-                (enc, Some(p.psi))
-            }
-            None => (Encoder::vector(cfg.obs_key.as_deref(), &spec.observation_space)?, None),
-        };
-        let encoder = encoder.unwrap_or(named);
+        let (explorer, filter) = explorer_of(cfg, &spec)?;
+        let (encoder, pretrained_psi) = encoder_of(cfg, &spec, encoder)?;
         let latent = probe_latent(&encoder, &spec.observation_space)?;
         if !restoring {
             eprintln!("agent: states: {}", encoder.describe(latent));
         }
         let state = latent * encoder.stack();
-        let ddpg_cfg = DdpgConfig {
-            hidden: cfg.actor_hidden.clone(),
-            critic_hidden: Some(cfg.critic_hidden.clone()),
-            gamma: cfg.gamma,
-            tau: cfg.tau,
-            actor_lr: cfg.actor_lr,
-            critic_lr: cfg.critic_lr,
-            reward_lr: cfg.reward_lr,
-            anchor_v: cfg.anchor_v,
-            action_l2: cfg.action_l2,
-            critic_weight_decay: cfg.critic_weight_decay,
-            state_norm: cfg.obs_norm,
-            twin_critic: cfg.twin_critic,
-            target_clip: target_clip(cfg)?,
-            bc_weight: cfg.bc_weight,
-            ..DdpgConfig::paper(state, m, cfg.critic)
-        };
+        let ddpg_cfg = DdpgConfig { target_clip: target_clip(cfg)?, ..ddpg_config(cfg, state, m) };
         if cfg.demos.is_none() && (cfg.obs_norm || cfg.bc_weight != 0.0) && !restoring {
             return Err(config_err("--obs-norm and --bc-weight learn from the demonstrations: pass --demos DIR"));
         }
         let ddpg = Ddpg::new(ddpg_cfg, seed_for(cfg.seed, "ddpg"), &Device::Cpu)?;
-        let psi_cfg = DynamicsConfig {
-            hidden: cfg.psi_hidden.clone(),
-            lr: cfg.psi_lr,
-            residual: cfg.psi_residual,
-            sphere: cfg.psi_sphere,
-            weight_decay: cfg.psi_weight_decay,
-            ..DynamicsConfig::paper(latent, encoder.stack(), m)
-        };
-        let psi = Dynamics::new(psi_cfg, seed_for(cfg.seed, "psi"), &Device::Cpu)?;
-        if let (Some(pre), true) = (&pretrained_psi, cfg.pretrained_psi) {
-            let sizes = |c: &DynamicsConfig| (c.latent, c.stack, c.action, c.hidden.clone(), c.residual, c.sphere);
-            if sizes(pre.config()) != sizes(psi.config()) {
-                return Err(config_err(format!(
-                    "the pretrained Ψ in {} has (latent, stack, action, hidden, residual, sphere) {:?}, this run needs {:?}; pass --pretrained-psi false or matching --psi-hidden, --psi-residual and --psi-sphere",
-                    cfg.embedding.as_ref().expect("given").display(),
-                    sizes(pre.config()),
-                    sizes(psi.config())
-                )));
-            }
-            psi.params().copy_from(pre.params())?;
-        }
+        let psi = psi_of(cfg, latent, encoder.stack(), m, pretrained_psi.as_ref())?;
         let mut replay = Replay::new(cfg.replay, state, m, seed_for(cfg.seed, "replay"));
         replay.set_truncation_terminal(cfg.time_limit_terminal);
         replay.set_n_step(cfg.n_step as usize, cfg.gamma);
@@ -235,6 +153,123 @@ impl Trainer {
             success: last("is_success")?,
         })
     }
+}
+
+/// The explorer `cfg` names for `spec`, and the safety filter when `--filter` asks for one.
+fn explorer_of(
+    cfg: &RunConfig,
+    spec: &crate::env::EnvSpec,
+) -> Result<(Box<dyn crate::explore::Explorer>, Option<crate::safety::SafetyFilter>), TrainError> {
+    match cfg.plan_radius {
+        Some(r) if r.is_nan() || r <= 0.0 => return Err(config_err(format!("--plan-radius must be above 0, not {r}"))),
+        Some(_) if cfg.explore != ExploreKind::Trajopt || !cfg.constrained => {
+            return Err(config_err(
+                "--plan-radius bounds the constrained planner: pass --explore trajopt --constrained true",
+            ))
+        }
+        _ => {}
+    }
+    let mut trajopt = TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
+    trajopt.scp.radius = cfg.plan_radius;
+    trajopt.scp.curvature = cfg.plan_curvature;
+    let explore = ExploreConfig {
+        trajopt,
+        sigma: cfg.sigma,
+        theta: cfg.theta,
+        dt: cfg.ou_dt,
+        ..ExploreConfig::paper(cfg.explore, cfg.horizon, cfg.constrained)
+    };
+    let explorer = crate::explore::build(spec, &explore, seed_for(cfg.seed, "explore")).map_err(config_err)?;
+    let filter = match cfg.filter {
+        true => Some(
+            crate::safety::SafetyFilter::from_spec(spec)
+                .map_err(config_err)?
+                .ok_or_else(|| config_err("--filter true needs an env with a joint_box (position-delta control)"))?,
+        ),
+        false => None,
+    };
+    Ok((explorer, filter))
+}
+
+/// The encoder (`given`, else the pretrained embedding `cfg` names, else the vector
+/// observation) and the pretrained Ψ that came with the embedding.
+fn encoder_of(
+    cfg: &RunConfig,
+    spec: &crate::env::EnvSpec,
+    given: Option<Encoder>,
+) -> Result<(Encoder, Option<Dynamics>), TrainError> {
+    let pretrained = match &cfg.embedding {
+        Some(dir) => Some(crate::pretrain::Pretrained::load(dir).map_err(config_err)?),
+        None => None,
+    };
+    let (named, pretrained_psi) = match pretrained {
+        Some(p) => {
+            if p.spec_sha256 != spec.hash() {
+                eprintln!(
+                    "agent: note: the embedding in {} was pretrained on recordings of another env spec",
+                    cfg.embedding.as_ref().expect("given").display()
+                );
+            }
+            let enc = Encoder::Image { key: p.cfg.image_key.clone(), tcn: Box::new(p.tcn), stack: p.cfg.stack };
+            (enc, Some(p.psi))
+        }
+        None => (Encoder::vector(cfg.obs_key.as_deref(), &spec.observation_space)?, None),
+    };
+    Ok((given.unwrap_or(named), pretrained_psi))
+}
+
+/// DDPG's settings from `cfg` for states of `state` values and `m`-dimensional actions
+/// (the target clip is checked by [`target_clip`]).
+fn ddpg_config(cfg: &RunConfig, state: usize, m: usize) -> DdpgConfig {
+    DdpgConfig {
+        hidden: cfg.actor_hidden.clone(),
+        critic_hidden: Some(cfg.critic_hidden.clone()),
+        gamma: cfg.gamma,
+        tau: cfg.tau,
+        actor_lr: cfg.actor_lr,
+        critic_lr: cfg.critic_lr,
+        reward_lr: cfg.reward_lr,
+        anchor_v: cfg.anchor_v,
+        action_l2: cfg.action_l2,
+        critic_weight_decay: cfg.critic_weight_decay,
+        state_norm: cfg.obs_norm,
+        twin_critic: cfg.twin_critic,
+        bc_weight: cfg.bc_weight,
+        ..DdpgConfig::paper(state, m, cfg.critic)
+    }
+}
+
+/// Ψ as `cfg` sets it up, starting from the pretrained one when there is one and
+/// `--pretrained-psi` holds.
+fn psi_of(
+    cfg: &RunConfig,
+    latent: usize,
+    stack: usize,
+    m: usize,
+    pretrained: Option<&Dynamics>,
+) -> Result<Dynamics, TrainError> {
+    let psi_cfg = DynamicsConfig {
+        hidden: cfg.psi_hidden.clone(),
+        lr: cfg.psi_lr,
+        residual: cfg.psi_residual,
+        sphere: cfg.psi_sphere,
+        weight_decay: cfg.psi_weight_decay,
+        ..DynamicsConfig::paper(latent, stack, m)
+    };
+    let psi = Dynamics::new(psi_cfg, seed_for(cfg.seed, "psi"), &Device::Cpu)?;
+    if let (Some(pre), true) = (pretrained, cfg.pretrained_psi) {
+        let sizes = |c: &DynamicsConfig| (c.latent, c.stack, c.action, c.hidden.clone(), c.residual, c.sphere);
+        if sizes(pre.config()) != sizes(psi.config()) {
+            return Err(config_err(format!(
+                "the pretrained Ψ in {} has (latent, stack, action, hidden, residual, sphere) {:?}, this run needs {:?}; pass --pretrained-psi false or matching --psi-hidden, --psi-residual and --psi-sphere",
+                cfg.embedding.as_ref().expect("given").display(),
+                sizes(pre.config()),
+                sizes(psi.config())
+            )));
+        }
+        psi.params().copy_from(pre.params())?;
+    }
+    Ok(psi)
 }
 
 /// `--target-clip` as a range.

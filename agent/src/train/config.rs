@@ -32,17 +32,17 @@ pub struct RunConfig {
     pub explore: ExploreKind,
     /// Noise scale σ of OU or Gaussian exploration, in normalised action units (paper: 0.5, tuned on
     /// cheetah).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = paper::explore().sigma)]
     pub sigma: f64,
     /// Mean reversion θ of OU exploration (paper: 0.15).
-    #[arg(long, default_value_t = 0.15)]
+    #[arg(long, default_value_t = paper::explore().theta)]
     pub theta: f64,
     /// Time step dt of OU exploration: x ← x + θ(μ − x)dt + σ√dt ε. The paper gives none;
     /// baselines/SB3 use 0.01 (std ≈ 0.22 after 20 steps), rllab 1 (std → σ/√(θ(2 − θ)) ≈ 0.95,
     /// most actions saturated). 0.01 by default: on the Baxter twin the noise alone leaves the
     /// workspace in nearly every episode at dt 1 and in 42 % at 0.01 (results/baxter/ou-dt/).
     /// The process restarts at 0 every episode.
-    #[arg(long, default_value_t = crate::explore::OU_DT)]
+    #[arg(long, default_value_t = paper::explore().dt)]
     #[serde(default = "ou_dt_before_its_default_changed")]
     pub ou_dt: f64,
     /// Trajectory optimisation respects the env's joint and Cartesian boxes (SCP) or only the
@@ -57,7 +57,7 @@ pub struct RunConfig {
     pub critic: CriticKind,
     /// L2 weight decay of the critic (Lillicrap et al. used 1e-2; with Adam and small TD errors it
     /// shrinks the critic to a constant, so 0 by default).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = paper::ddpg().critic_weight_decay)]
     pub critic_weight_decay: f64,
     /// V critic: also fit V(Ψ(z, a)) to the same target as V(z′), Ψ frozen (not in the paper;
     /// without it the bootstrap and the actor read V only where it is never trained, and on the
@@ -104,10 +104,10 @@ pub struct RunConfig {
     #[arg(long, default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub n_step: u64,
     /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
-    #[arg(long, value_enum, default_value = "q")]
+    #[arg(long, value_enum, default_value_t = paper::trajopt().objective)]
     pub objective: Objective,
     /// Planning horizon H (H+1 planned actions).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = paper::trajopt().horizon)]
     pub horizon: usize,
     /// The constrained planner keeps every planned action within this ∞-norm distance of π's
     /// plan, in normalised action units (not in the paper; off: anywhere in the action box).
@@ -144,42 +144,42 @@ pub struct RunConfig {
     #[arg(long, default_value_t = 1)]
     pub eval_episodes: usize,
     /// Discount γ.
-    #[arg(long, default_value_t = 0.99)]
+    #[arg(long, default_value_t = paper::ddpg().gamma)]
     pub gamma: f64,
     /// Soft target update rate τ, applied after every training iteration.
-    #[arg(long, default_value_t = 0.001)]
+    #[arg(long, default_value_t = paper::ddpg().tau)]
     pub tau: f64,
     /// Adam learning rate of the actor π.
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = paper::ddpg().actor_lr)]
     pub actor_lr: f64,
     /// Adam learning rate of the critic (Q or V).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = paper::ddpg().critic_lr)]
     pub critic_lr: f64,
     /// Adam learning rate of the reward head r̂ (trained for the f_r+Q objective only).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = paper::ddpg().reward_lr)]
     pub reward_lr: f64,
     /// Adam learning rate of Ψ during training.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = paper::psi().lr)]
     pub psi_lr: f64,
     /// Hidden layer sizes of the actor, comma-separated (paper: 400,300).
-    #[arg(long, value_delimiter = ',', default_value = "400,300", action = clap::ArgAction::Set)]
+    #[arg(long, value_delimiter = ',', default_values_t = paper::ddpg().hidden, action = clap::ArgAction::Set)]
     pub actor_hidden: Vec<usize>,
     /// Hidden layer sizes of the critic and of the reward head, comma-separated (paper: 400,300).
-    #[arg(long, value_delimiter = ',', default_value = "400,300", action = clap::ArgAction::Set)]
+    #[arg(long, value_delimiter = ',', default_values_t = paper::ddpg().hidden, action = clap::ArgAction::Set)]
     pub critic_hidden: Vec<usize>,
     /// Hidden layer sizes of Ψ, comma-separated (paper: 400,400); a pretrained Ψ must have them.
-    #[arg(long, value_delimiter = ',', default_value = "400,400", action = clap::ArgAction::Set)]
+    #[arg(long, value_delimiter = ',', default_values_t = paper::psi().hidden, action = clap::ArgAction::Set)]
     pub psi_hidden: Vec<usize>,
     /// Ψ̄ predicts the change of the newest latent, z^t + mlp(z, a), so an untrained Ψ predicts
     /// "no change" (not in the paper; RESULTS.md measures it); a pretrained Ψ must match.
-    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    #[arg(long, default_value_t = paper::psi().residual, action = clap::ArgAction::Set)]
     pub psi_residual: bool,
     /// Project Ψ̄'s prediction onto the unit sphere, where the embedding's latents live; a
     /// pretrained Ψ must match.
-    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    #[arg(long, default_value_t = paper::psi().sphere, action = clap::ArgAction::Set)]
     pub psi_sphere: bool,
     /// L2 weight decay of Ψ's Adam during training.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = paper::psi().weight_decay)]
     pub psi_weight_decay: f64,
     /// Observation entries used directly as the state, comma-separated and joined in that order
     /// (e.g. `state`, or `position,velocity`). Without it and without --embedding, a box
@@ -214,6 +214,28 @@ pub struct RunConfig {
     /// Write a checkpoint every N episodes (and always after the last).
     #[arg(long, default_value_t = 10)]
     pub checkpoint_every: u64,
+}
+
+/// The library's own defaults, which the flags' defaults are read from (written once, in the
+/// `paper()` constructors; where the paper is silent those say what was chosen and why).
+mod paper {
+    use crate::ddpg::{CriticKind, DdpgConfig};
+    use crate::dynamics::DynamicsConfig;
+    use crate::explore::{ExploreConfig, ExploreKind, TrajOptConfig};
+
+    pub fn ddpg() -> DdpgConfig {
+        DdpgConfig::paper(1, 1, CriticKind::Q)
+    }
+    pub fn psi() -> DynamicsConfig {
+        DynamicsConfig::paper(1, 1, 1)
+    }
+    /// H = 3, the project's default horizon (docs/DESIGN.md §8).
+    pub fn trajopt() -> TrajOptConfig {
+        TrajOptConfig::paper(3, true)
+    }
+    pub fn explore() -> ExploreConfig {
+        ExploreConfig::paper(ExploreKind::Ou, 3, true)
+    }
 }
 
 /// The dt of a stored run.json without `ou_dt`: such runs are older than the flag and ran with

@@ -29,7 +29,7 @@ pub enum Encoder {
 }
 
 impl Encoder {
-    fn entry<'a>(key: &Option<String>, obs: &'a Value) -> Result<&'a NdArray, TrainError> {
+    fn entry<'a>(key: Option<&str>, obs: &'a Value) -> Result<&'a NdArray, TrainError> {
         let v = match key {
             Some(k) => obs.get(k).ok_or_else(|| TrainError::Config(format!("the observation has no entry {k:?}")))?,
             None => obs,
@@ -66,15 +66,15 @@ impl Encoder {
     /// The newest latent (or the vector) of one observation.
     pub fn latent(&self, obs: &Value) -> Result<Vec<f32>, TrainError> {
         match self {
-            Self::Vector { keys } if keys.is_empty() => Ok(Self::entry(&None, obs)?.to_f32_vec()),
+            Self::Vector { keys } if keys.is_empty() => Ok(Self::entry(None, obs)?.to_f32_vec()),
             Self::Vector { keys } => {
                 let mut v = Vec::new();
                 for k in keys {
-                    v.extend(Self::entry(&Some(k.clone()), obs)?.to_f32_vec());
+                    v.extend(Self::entry(Some(k), obs)?.to_f32_vec());
                 }
                 Ok(v)
             }
-            Self::Image { key, tcn, .. } => Ok(tcn.embed(&[&Self::entry(key, obs)?.data])?.remove(0)),
+            Self::Image { key, tcn, .. } => Ok(tcn.embed(&[&Self::entry(key.as_deref(), obs)?.data])?.remove(0)),
         }
     }
 

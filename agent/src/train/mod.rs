@@ -30,16 +30,16 @@ use crate::dynamics::Stack;
 pub use config::{seed_for, RunConfig, RunConfigError};
 pub use diagnose::{Diagnosis, Group, Outcome, TraceStep};
 pub use encoder::Encoder;
-pub use resume::{latest_checkpoint, metrics_rows, CHECKPOINT_DIR};
-pub use rundir::{RunDir, RunDirError, METRICS, RUN};
+pub use resume::{latest_checkpoint, metrics_rows};
+pub use rundir::{RunDir, RunDirError, CHECKPOINT, FLAGS, LOG, METRICS, RUN};
 
 use crate::ddpg::Ddpg;
 use crate::dynamics::Dynamics;
 use crate::env::{encode_f64, EnvError, Space, StepReply, Value, ZenohEnv};
-use crate::explore::filter::SafetyFilter;
 use crate::explore::{Explorer, Nets, Objective, StepContext};
 use crate::kinematics::JointBox;
 use crate::replay::{Replay, Transition};
+use crate::safety::SafetyFilter;
 
 /// The `termination` of an exploration episode cut off by a restarted env server.
 pub const INTERRUPTED: &str = "interrupted";
@@ -198,16 +198,12 @@ impl Trainer {
         &self.cfg
     }
 
-    fn env_units(&self, a: &[f32]) -> Vec<f64> {
-        self.scale.to_env(a)
-    }
-
     fn normalised(&self, x: &[f64]) -> Vec<f32> {
         self.scale.normalise(x)
     }
 
     fn wire(&self, a: &[f32]) -> Value {
-        let x = self.env_units(a);
+        let x = self.scale.to_env(a);
         let Space::Box { dtype, shape, .. } = &self.env.spec().action_space else { unreachable!("checked in new") };
         let dims: Vec<usize> = shape.iter().map(|&d| d as usize).collect();
         Value::NdArray(encode_f64(*dtype, &dims, &x))
@@ -221,12 +217,10 @@ impl Trainer {
     pub fn episode(&mut self) -> Result<EpisodeMetrics, TrainError> {
         let mut m = EpisodeMetrics { episode: self.progress.episode, ..Default::default() };
         let seed = self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(self.progress.episode);
-        let t = Instant::now();
-        let first = self.reset_env(seed)?;
-        m.time_env += t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let mut stack = Stack::start(&self.encoder.latent(&first.obs)?, self.encoder.stack());
-        m.time_embed += t.elapsed().as_secs_f64();
+        let first = timed(&mut m.time_env, || self.reset_env(seed))?;
+        let mut stack = timed(&mut m.time_embed, || {
+            self.encoder.latent(&first.obs).map(|z| Stack::start(&z, self.encoder.stack()))
+        })?;
         let mut obs = first.obs;
         self.explorer.reset();
         let mut deviations = Vec::new();
@@ -238,22 +232,9 @@ impl Trainer {
         // `None`: a restarted server took the episode with it (see `reconnect`).
         let last: Option<StepReply> = loop {
             let z = stack.state().to_vec();
-            let joints = self.joints(&obs);
-            let t = Instant::now();
-            let ctx = StepContext { z: &z, joints: joints.as_deref() };
-            let prop = self.explorer.propose(Nets { ddpg: &self.ddpg, psi: &self.psi }, &ctx)?;
-            deviations
-                .push(prop.action.iter().zip(&prop.policy).map(|(a, p)| (a - p).powi(2)).sum::<f32>().sqrt() as f64);
-            let mut action = prop.action;
-            let proposed = self.env_units(&action);
-            if let (Some(filter), Some(q)) = (self.filter.as_mut(), joints.as_deref()) {
-                let out = filter.filter(q, &proposed);
-                m.filter_interventions += out.intervened as u64;
-                action = self.normalised(&out.action);
-            }
-            m.time_plan += t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            let Some(step) = self.step_env(&self.wire(&action))? else {
+            let (action, deviation) = timed(&mut m.time_plan, || self.act(&z, &obs, &mut m.filter_interventions))?;
+            deviations.push(deviation);
+            let Some(step) = timed(&mut m.time_env, || self.step_env(&self.wire(&action)))? else {
                 if let Some(cut) = episode.last_mut() {
                     cut.truncated = true;
                     if per_step.is_some() {
@@ -262,40 +243,62 @@ impl Trainer {
                 }
                 break None;
             };
-            m.time_env += t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            stack.push(&self.encoder.latent(&step.obs)?);
-            m.time_embed += t.elapsed().as_secs_f64();
-            episode.push(Transition {
-                z,
-                a: action,
-                r: step.reward as f32,
-                z_next: stack.state().to_vec(),
-                terminated: step.terminated,
-                truncated: step.truncated,
-            });
+            timed(&mut m.time_embed, || self.encoder.latent(&step.obs).map(|z| stack.push(&z)))?;
+            let (r, terminated, truncated) = (step.reward as f32, step.terminated, step.truncated);
+            episode.push(Transition { z, a: action, r, z_next: stack.state().to_vec(), terminated, truncated });
             m.explore_return += step.reward;
             if let Some(n) = per_step {
                 self.replay.push(episode.last().expect("pushed"));
-                let t = Instant::now();
-                if let Some(loss) = self.train_iterations(n, self.progress.env_steps + episode.len() as u64)? {
+                let now = self.progress.env_steps + episode.len() as u64;
+                if let Some(loss) = timed(&mut m.time_learn, || self.train_iterations(n, now))? {
                     (psi_total, updates) = (psi_total + loss, updates + n);
                 }
-                m.time_learn += t.elapsed().as_secs_f64();
             }
-            if step.terminated || step.truncated {
+            if terminated || truncated {
                 break Some(step);
             }
             obs = step.obs;
         };
-        // The episode enters the buffer whole, so a run killed mid-episode leaves no partial one
-        // behind the checkpoint.
-        (m.psi_error, m.psi_error_still) = (self.psi_error(&episode)?, self.psi_error_still(&episode));
-        if per_step.is_none() {
+        m.mean_plan_deviation = deviations.iter().sum::<f64>() / deviations.len().max(1) as f64;
+        m.psi_loss = match per_step {
+            Some(_) => psi_total / updates.max(1) as f64,
+            None => f64::NAN, // set by `finish` after the episode's training
+        };
+        self.finish(m, &episode, last.as_ref(), per_step.is_none())
+    }
+
+    /// The explorer's action at state `z` (normalised units), through the safety filter when
+    /// there is one, and its distance from π(z).
+    fn act(&mut self, z: &[f32], obs: &Value, interventions: &mut u64) -> Result<(Vec<f32>, f64), TrainError> {
+        let joints = self.joints(obs);
+        let ctx = StepContext { z, joints: joints.as_deref() };
+        let prop = self.explorer.propose(Nets { ddpg: &self.ddpg, psi: &self.psi }, &ctx)?;
+        let deviation = prop.action.iter().zip(&prop.policy).map(|(a, p)| (a - p).powi(2)).sum::<f32>().sqrt() as f64;
+        let mut action = prop.action;
+        if let (Some(filter), Some(q)) = (self.filter.as_mut(), joints.as_deref()) {
+            let out = filter.filter(q, &self.scale.to_env(&action));
+            *interventions += out.intervened as u64;
+            action = self.normalised(&out.action);
+        }
+        Ok((action, deviation))
+    }
+
+    /// After an episode's last step: its Ψ error, the buffer (whole episodes only, so a run
+    /// killed mid-episode leaves no partial one behind the checkpoint), how it ended, the
+    /// training iterations (`learn_after`) and the evaluation.
+    fn finish(
+        &mut self,
+        mut m: EpisodeMetrics,
+        episode: &[Transition],
+        last: Option<&StepReply>,
+        learn_after: bool,
+    ) -> Result<EpisodeMetrics, TrainError> {
+        (m.psi_error, m.psi_error_still) = (self.psi_error(episode)?, self.psi_error_still(episode));
+        if learn_after {
             episode.iter().for_each(|t| self.replay.push(t));
         }
         self.progress.env_steps += episode.len() as u64;
-        match &last {
+        match last {
             Some(last) => {
                 m.explore_success = last.is_success();
                 m.termination = last.termination().unwrap_or("").to_owned();
@@ -304,21 +307,12 @@ impl Trainer {
             None => m.termination = INTERRUPTED.to_owned(),
         }
         self.progress.workspace_exits += (m.termination == "workspace") as u64;
-        m.psi_loss = match per_step {
-            Some(_) => psi_total / updates.max(1) as f64,
-            None => {
-                let t = Instant::now();
-                let loss = self.learn()?;
-                m.time_learn = t.elapsed().as_secs_f64();
-                loss
-            }
-        };
-        let t = Instant::now();
-        (m.eval_return, m.eval_success) = self.evaluate()?;
-        m.time_eval = t.elapsed().as_secs_f64();
+        if learn_after {
+            m.psi_loss = timed(&mut m.time_learn, || self.learn())?;
+        }
+        (m.eval_return, m.eval_success) = timed(&mut m.time_eval, || self.evaluate())?;
         m.env_steps = self.progress.env_steps;
         m.workspace_exits = self.progress.workspace_exits;
-        m.mean_plan_deviation = deviations.iter().sum::<f64>() / deviations.len().max(1) as f64;
         self.progress.episode += 1;
         self.progress.wall_time = self.wall_at_start + self.session_start.elapsed().as_secs_f64();
         m.wall_time = self.progress.wall_time;
@@ -455,6 +449,14 @@ impl Trainer {
     pub fn normalise_actions(&self, actions: &[Vec<f64>]) -> Vec<Vec<f32>> {
         actions.iter().map(|a| self.normalised(a)).collect()
     }
+}
+
+/// Runs `f` and adds its wall time (seconds) to `slot`.
+fn timed<T>(slot: &mut f64, f: impl FnOnce() -> T) -> T {
+    let t = Instant::now();
+    let out = f();
+    *slot += t.elapsed().as_secs_f64();
+    out
 }
 
 #[cfg(test)]

@@ -9,12 +9,11 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+use super::rundir::CHECKPOINT as CHECKPOINT_DIR;
 use super::{Progress, TrainError, Trainer};
 use crate::checkpoint::{self, Meta};
 use crate::replay::Replay;
 
-/// The checkpoint directory's name inside a run's output directory.
-pub const CHECKPOINT_DIR: &str = "checkpoint";
 const OPTIM: &str = "optim.safetensors";
 const REPLAY: &str = "replay.safetensors";
 const STATE: &str = "trainer.json";

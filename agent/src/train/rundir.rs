@@ -14,6 +14,13 @@ use super::{latest_checkpoint, metrics_rows, EpisodeMetrics, TrainError, Trainer
 pub const METRICS: &str = "metrics.csv";
 /// The stored settings' file name inside a run's directory.
 pub const RUN: &str = "run.json";
+/// The checkpoint directory's name inside a run's directory (`.new` and `.old` beside it while
+/// one is replaced).
+pub const CHECKPOINT: &str = "checkpoint";
+/// The run's output (stdout and stderr) when an experiment runs it.
+pub const LOG: &str = "log.txt";
+/// The `agent train` flags an experiment wrote for the run.
+pub const FLAGS: &str = "train.toml";
 
 /// Why a run directory cannot be used as asked.
 #[derive(Debug, thiserror::Error)]

@@ -9,7 +9,7 @@ use clap::Args;
 use agent::train::{RunDir, Trainer};
 
 use crate::train_cmd::set_threads;
-use crate::Conn;
+use crate::{CliError, Conn};
 
 /// `agent diagnose`'s flags.
 #[derive(Args)]
@@ -37,17 +37,18 @@ pub struct DiagnoseArgs {
 }
 
 /// Prints the diagnosis and the traces.
-pub fn diagnose(d: DiagnoseArgs) -> Result<(), String> {
+pub fn diagnose(d: DiagnoseArgs) -> Result<(), CliError> {
     let run = RunDir::new(&d.run);
-    let a = run.load_config().map_err(|e| e.to_string())?;
+    let a = run.load_config()?;
     set_threads(1);
-    let dir =
-        run.checkpoint().ok_or_else(|| format!("{} has no checkpoint yet; nothing to diagnose", d.run.display()))?;
-    let env = ZenohEnv::connect(&d.conn.env, d.conn.config()).map_err(|e| e.to_string())?;
-    run.check_spec(&env.spec().hash()).map_err(|e| e.to_string())?;
-    let mut trainer = Trainer::for_checkpoint(&a, env).map_err(|e| e.to_string())?;
-    trainer.load_checkpoint(&dir).map_err(|e| e.to_string())?;
-    let r = trainer.diagnose(d.replay_episodes, d.k).map_err(|e| e.to_string())?;
+    let dir = run
+        .checkpoint()
+        .ok_or_else(|| CliError::Command(format!("{} has no checkpoint yet; nothing to diagnose", d.run.display())))?;
+    let env = ZenohEnv::connect(&d.conn.env, d.conn.config())?;
+    run.check_spec(&env.spec().hash())?;
+    let mut trainer = Trainer::for_checkpoint(&a, env)?;
+    trainer.load_checkpoint(&dir)?;
+    let r = trainer.diagnose(d.replay_episodes, d.k)?;
     println!(
         "{} after {} episodes: {} episodes, {} transitions from the replay buffer",
         d.run.display(),
@@ -78,7 +79,7 @@ pub fn diagnose(d: DiagnoseArgs) -> Result<(), String> {
         );
     }
     for k in 0..d.trace {
-        let steps = trainer.policy_trace(d.seed + k).map_err(|e| e.to_string())?;
+        let steps = trainer.policy_trace(d.seed + k)?;
         println!("trace {k} (reset seed {}):", d.seed + k);
         for (t, s) in steps.iter().enumerate() {
             let a: Vec<String> = s.action.iter().map(|x| format!("{x:+.2}")).collect();

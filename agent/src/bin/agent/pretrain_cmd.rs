@@ -6,6 +6,8 @@ use agent::pretrain::{PretrainConfig, Stage};
 use agent::progress::Progress;
 use clap::Args;
 
+use crate::CliError;
+
 /// `agent pretrain`'s flags.
 #[derive(Args)]
 pub struct PretrainArgs {
@@ -22,27 +24,27 @@ pub struct PretrainArgs {
     #[arg(long, default_value_t = 1)]
     pub stack: usize,
     /// Adam steps of the embedding (Eqs. 1–2).
-    #[arg(long, default_value_t = 5000)]
+    #[arg(long, default_value_t = paper().tcn_updates)]
     pub tcn_updates: usize,
     /// Triples per embedding step.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = paper().tcn_batch)]
     pub tcn_batch: usize,
     /// Adam steps of Ψ (Eq. 5) on the frozen latents.
-    #[arg(long, default_value_t = 5000)]
+    #[arg(long, default_value_t = paper().psi_updates)]
     pub psi_updates: usize,
     /// Transitions per Ψ step.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = paper().psi_batch)]
     pub psi_batch: usize,
     /// Ψ̄ predicts the change of the newest latent (z^t + mlp(z, a)), so an untrained Ψ predicts
     /// "no change"; `agent train` must then be given the same --psi-residual.
-    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    #[arg(long, default_value_t = paper().psi_residual, action = clap::ArgAction::Set)]
     pub psi_residual: bool,
     /// Project Ψ̄'s prediction onto the unit sphere, where the latents live; `agent train` must
     /// then be given the same --psi-sphere.
-    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    #[arg(long, default_value_t = paper().psi_sphere, action = clap::ArgAction::Set)]
     pub psi_sphere: bool,
     /// L2 weight decay of Ψ's Adam.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = paper().psi_weight_decay)]
     pub psi_weight_decay: f64,
     /// Reuse the frozen embedding of an earlier `agent pretrain --out DIR` and train only Ψ
     /// (its stack and image key come from there; the embedding flags are ignored).
@@ -53,10 +55,10 @@ pub struct PretrainArgs {
     #[arg(long, value_name = "DIR")]
     pub holdout: Option<PathBuf>,
     /// Contrastive margin α of Eq. 2 (on the unit sphere).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = paper().embedding.alpha)]
     pub alpha: f64,
     /// Seed of initialisation and sampling.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = paper().seed)]
     pub seed: u64,
     /// Replace an existing --out.
     #[arg(long)]
@@ -66,13 +68,21 @@ pub struct PretrainArgs {
     pub config: Option<PathBuf>,
 }
 
+/// The library's defaults, which the flags' defaults are read from.
+fn paper() -> PretrainConfig {
+    PretrainConfig::paper(1)
+}
+
 /// `agent pretrain`.
-pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
+pub fn pretrain(a: PretrainArgs) -> Result<(), CliError> {
     if agent::checkpoint::read_meta(&a.out).is_ok() && !a.force {
-        return Err(format!("{} already holds pretrained networks; pass --force to replace them", a.out.display()));
+        return Err(CliError::Command(format!(
+            "{} already holds pretrained networks; pass --force to replace them",
+            a.out.display()
+        )));
     }
-    let recs = agent::demos::open_recordings(&a.demos).map_err(|e| e.to_string())?;
-    let (low, high) = agent::demos::action_bounds(&recs).map_err(|e| e.to_string())?;
+    let recs = agent::demos::open_recordings(&a.demos)?;
+    let (low, high) = agent::demos::action_bounds(&recs)?;
     let mut cfg = PretrainConfig::paper(a.stack);
     cfg.image_key = (a.image_key != "none").then(|| a.image_key.clone());
     (cfg.tcn_updates, cfg.tcn_batch, cfg.psi_updates, cfg.psi_batch) =
@@ -82,14 +92,14 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
     (cfg.psi_residual, cfg.psi_sphere, cfg.psi_weight_decay) = (a.psi_residual, a.psi_sphere, a.psi_weight_decay);
     let reused = match &a.tcn_from {
         Some(dir) => {
-            let earlier = agent::pretrain::Pretrained::load(dir).map_err(|e| e.to_string())?;
+            let earlier = agent::pretrain::Pretrained::load(dir)?;
             (cfg.stack, cfg.image_key, cfg.tcn_updates) = (earlier.cfg.stack, earlier.cfg.image_key.clone(), 0);
             Some(earlier.tcn)
         }
         None => None,
     };
     let holdout = match &a.holdout {
-        Some(dir) => agent::demos::open_recordings(dir).map_err(|e| e.to_string())?,
+        Some(dir) => agent::demos::open_recordings(dir)?,
         None => Vec::new(),
     };
     let steps: usize = recs.iter().map(|r| r.steps()).sum();
@@ -107,14 +117,13 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), String> {
     let mut p = match reused {
         Some(tcn) => agent::pretrain::pretrain_psi(tcn, &recs, &cfg, &low, &high, |k, l| report(Stage::Psi, k, l)),
         None => agent::pretrain::pretrain(&recs, &cfg, &low, &high, report),
-    }
-    .map_err(|e| e.to_string())?;
+    }?;
     if !holdout.is_empty() {
-        p.score_holdout(&holdout).map_err(|e| e.to_string())?;
+        p.score_holdout(&holdout)?;
     }
     tcn_bar.finish();
     psi_bar.finish();
-    p.save(&a.out).map_err(|e| e.to_string())?;
+    p.save(&a.out)?;
     let l = &p.losses;
     let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" ");
     println!(

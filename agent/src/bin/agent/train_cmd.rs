@@ -7,7 +7,7 @@ use agent::env::ZenohEnv;
 use agent::train::{RunConfig, RunDir, Trainer};
 use clap::Args;
 
-use crate::Conn;
+use crate::{CliError, Conn};
 
 /// `agent train`'s flags (also the keys of its `--config` file): the run's settings
 /// ([`RunConfig`], what run.json stores) and how this invocation connects and runs.
@@ -53,21 +53,21 @@ pub fn set_threads(n: usize) {
 }
 
 /// `agent train`: checks --out before connecting, then trains there.
-pub fn train(a: TrainArgs) -> Result<(), String> {
+pub fn train(a: TrainArgs) -> Result<(), CliError> {
     set_threads(a.threads);
     let dir = RunDir::new(&a.run.out);
-    dir.check(&a.run, a.resume).map_err(|e| e.to_string())?;
+    dir.check(&a.run, a.resume)?;
     if a.resume && dir.checkpoint().is_none() && dir.rows() == 0 {
         eprintln!("agent: --resume: {} holds no run yet; starting a new one", dir.path.display());
     }
-    let env = ZenohEnv::connect(&a.conn.env, a.conn.config()).map_err(|e| e.to_string())?;
+    let env = ZenohEnv::connect(&a.conn.env, a.conn.config())?;
     if a.resume {
-        dir.check_spec(&env.spec().hash()).map_err(|e| e.to_string())?;
+        dir.check_spec(&env.spec().hash())?;
     }
-    let mut trainer = Trainer::from_config(&a.run, env).map_err(|e| e.to_string())?;
+    let mut trainer = Trainer::from_config(&a.run, env)?;
     trainer.set_reconnect(a.reconnect.map(std::time::Duration::from_secs_f64));
     trainer.set_step_retries(a.step_retries);
-    dir.train(&mut trainer, a.resume).map_err(|e| e.to_string())?;
+    dir.train(&mut trainer, a.resume)?;
     println!("metrics: {}", dir.metrics().display());
     Ok(())
 }
@@ -92,22 +92,25 @@ pub struct EvalArgs {
 }
 
 /// `agent eval`: the trained actor's returns, without exploration.
-pub fn eval(e: EvalArgs) -> Result<(), String> {
+pub fn eval(e: EvalArgs) -> Result<(), CliError> {
     let run = RunDir::new(&e.run);
-    let mut a = run.load_config().map_err(|err| err.to_string())?;
+    let mut a = run.load_config()?;
     // The replay buffer is not used for evaluation; keep the allocation small.
     a.replay = 1;
     set_threads(1);
     let dir = run.checkpoint().ok_or_else(|| {
-        format!("{} has no checkpoint yet; train longer or lower --checkpoint-every", e.run.display())
+        CliError::Command(format!(
+            "{} has no checkpoint yet; train longer or lower --checkpoint-every",
+            e.run.display()
+        ))
     })?;
-    let env = ZenohEnv::connect(&e.conn.env, e.conn.config()).map_err(|err| err.to_string())?;
-    run.check_spec(&env.spec().hash()).map_err(|err| err.to_string())?;
-    let mut trainer = Trainer::for_checkpoint(&a, env).map_err(|err| err.to_string())?;
-    trainer.load_policy(&dir).map_err(|err| err.to_string())?;
+    let env = ZenohEnv::connect(&e.conn.env, e.conn.config())?;
+    run.check_spec(&env.spec().hash())?;
+    let mut trainer = Trainer::for_checkpoint(&a, env)?;
+    trainer.load_policy(&dir)?;
     let (mut total, mut successes) = (0.0, 0);
     for k in 0..e.episodes {
-        let (ret, ok) = trainer.policy_episode(e.seed + k).map_err(|err| err.to_string())?;
+        let (ret, ok) = trainer.policy_episode(e.seed + k)?;
         println!("episode {k}: return {ret:.4}{}", if ok { " (success)" } else { "" });
         total += ret;
         successes += ok as u64;

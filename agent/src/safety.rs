@@ -37,7 +37,7 @@
 
 use clarabel::algebra::CscMatrix;
 
-use super::qp::Qp;
+use crate::qp::Qp;
 use thiserror::Error;
 
 use crate::env::{DType, EnvSpec, Space, Value};
