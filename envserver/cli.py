@@ -12,9 +12,10 @@ from pathlib import Path
 
 import zenoh
 
-from envserver import errors, protocol, zconf
+from envserver import errors, zconf
 from envserver.cliargs import Parser, count, json_map, positive, seconds, seed
 from envserver.errors import UsageError
+from envserver.wire import protocol
 
 
 def _add_zenoh(p: argparse.ArgumentParser, listen_help: str) -> None:
@@ -112,7 +113,7 @@ def _check_serving(args: argparse.Namespace) -> None:
     if config is not None and not Path(config).is_file():
         raise UsageError(f"--zenoh-config {config}: no such file (schemas/zenoh/ holds the project's configs)")
     if args.command == "router":
-        from envserver.router import ROUTER_CONFIG
+        from envserver.server.router import ROUTER_CONFIG
 
         config = config or ROUTER_CONFIG
     try:
@@ -126,7 +127,7 @@ def _check_serving(args: argparse.Namespace) -> None:
     if args.command != "router":
         _check_key(args.key, prefix=args.command == "serve")
     if args.command == "serve":
-        from envserver import envload
+        from envserver.server import envload
 
         envload.check_name(args.env)
         if args.record is not None:
@@ -142,7 +143,7 @@ def _check_serving(args: argparse.Namespace) -> None:
 def _check_key(key: str, prefix: bool) -> None:
     try:
         if prefix:  # a served prefix has more rules than a key expression; echo needs only the latter
-            from envserver.server import check_prefix
+            from envserver.server.serve import check_prefix
 
             check_prefix(key)
         else:
@@ -198,7 +199,7 @@ def _check_free(endpoint: str, what: str) -> None:
 
 def _check_bench(argv: list[str]) -> None:
     if argv and argv[0] not in BENCH_COMMANDS and not argv[0].startswith("-"):
-        from envserver import envload
+        from envserver.server import envload
 
         envload.check_name(argv[0])  # `bench ENV` makes it with gymnasium.make, failing in a traceback
     agents = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--agent"]
@@ -233,22 +234,22 @@ def _dispatch(argv: list[str]) -> int:
 
         return minari_io.main(argv)
     if argv[:2] == ["bench", "peers"]:
-        from envserver import peerbench
+        from envserver.bench import peers
 
-        return peerbench.main(argv[2:])
+        return peers.main(argv[2:])
     if argv[:2] in (["bench", "batch"], ["bench", "fleet"]):
-        from envserver import batchbench
+        from envserver.bench import batch
 
-        return (batchbench.main if argv[1] == "batch" else batchbench.fleet_main)(argv[2:])
+        return (batch.main if argv[1] == "batch" else batch.fleet_main)(argv[2:])
     if len(argv) >= 2 and argv[0] == "bench" and argv[1] != "step" and not argv[1].startswith("-"):
-        from envserver import envbench
+        from envserver.bench import env
 
-        return envbench.main(argv[1:])
+        return env.main(argv[1:])
     args = parser().parse_args(argv)
     if args.command in ("serve", "echo", "router"):
         _check_serving(args)
     if args.command == "serve":
-        from envserver.server import ServeOptions, serve
+        from envserver.server.serve import ServeOptions, serve
 
         opts = ServeOptions(
             env=args.env,
@@ -271,14 +272,14 @@ def _dispatch(argv: list[str]) -> int:
         logging.getLogger("envserver").addFilter(_usage_errors_without_traceback)
         return serve(opts)
     if args.command == "echo":
-        from envserver.echo import echo
+        from envserver.bench.echo import echo
 
         return echo(args.key, args.reply_bytes, args.listen, args.connect, args.zenoh_config, args.unix)
     if args.command == "router":
-        from envserver.router import router
+        from envserver.server.router import router
 
         return router(args.listen, args.zenoh_config)
-    from envserver.bench import bench
+    from envserver.bench.step import bench
 
     return bench(args.steps, args.agent, args.markdown)
 

@@ -48,8 +48,8 @@ import numpy as np
 from gymnasium import spaces
 
 from envserver.cliargs import Parser
-from envserver.recorder import _json as strict_json
-from envserver.recorder import leaves
+from envserver.server.recorder import json_safe as strict_json
+from envserver.server.recorder import leaves
 
 INSTALL_HINT = "pip install 'rlenv[minari]'"
 META_KEY = "rlenv_meta_json"

@@ -49,7 +49,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from envserver import procs  # noqa: E402
+from envserver import launch  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ class Servers:
         """Starts one; the seconds it took to get ready."""
         began = time.monotonic()
         with open(self.logs / f"server-{self.started}.log", "w") as log:
-            proc = procs.start(self.argv, stderr=log, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+            proc = launch.start(self.argv, stderr=log, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
         with self.lock:
             self.proc = proc
         self.started += 1
@@ -145,7 +145,7 @@ class Servers:
 
     def stop(self) -> None:
         """SIGTERM: the server files the recording in progress."""
-        self._end(procs.stop)
+        self._end(launch.stop)
 
     def pid(self) -> int | None:
         with self.lock:
@@ -197,7 +197,7 @@ def calibrate(args: argparse.Namespace, env: EnvChoice, work: Path) -> int:
     """Episodes that fit in --minutes, from a run without kills of a tenth of it (10 to 60 s)."""
     d = work / "calibrate"
     d.mkdir()
-    key, endpoint = f"rlenv/soak-cal-{os.getpid()}", f"tcp/127.0.0.1:{procs.free_port()}"
+    key, endpoint = f"rlenv/soak-cal-{os.getpid()}", f"tcp/127.0.0.1:{launch.free_port()}"
     servers = Servers(env, key, endpoint, None, d)
     servers.start()
     measure_s = min(60.0, max(10.0, args.minutes * 6.0))
@@ -460,7 +460,7 @@ def soak(args: argparse.Namespace) -> int:
     work.mkdir(parents=True, exist_ok=True)
     episodes = args.episodes or calibrate(args, env, work)
     rng = random.Random(args.seed)
-    key, endpoint = f"rlenv/soak-{os.getpid()}", f"tcp/127.0.0.1:{procs.free_port()}"
+    key, endpoint = f"rlenv/soak-{os.getpid()}", f"tcp/127.0.0.1:{launch.free_port()}"
     record, run = work / "record", work / "run"
     servers = Servers(env, key, endpoint, record, work)
     print(f"soak: {env.name}, {episodes} episodes, kills every {args.kill_every} min, in {work}", flush=True)

@@ -3,9 +3,9 @@
     python -m py_envs.baxter.collect --out demos/baxter --episodes 50 --seed 0
 
 starts `python -m envserver serve py_envs/BaxterInsertionTwin-v0 --record OUT` on a free loopback
-port (with `--env-kwargs '{"state": true}'` under `--state`), drives it with `envserver.RemoteEnv`
-and the scripted demonstrator (`demo.py`), one reset seed per episode (seed, seed + 1, ...), and
-prints each episode's outcome and the success and workspace-exit counts.
+port through `envserver.launch` (with `--env-kwargs '{"state": true}'` under `--state`), drives it
+with `envserver.RemoteEnv` and the scripted demonstrator (`demo.py`), one reset seed per episode
+(seed, seed + 1, ...), and prints each episode's outcome and the success and workspace-exit counts.
 The files are `OUT/episode_<boot>_<episode>.npz` (PROTOCOL.md §11); `OUT/summary.json` lists the
 outcomes. The paper's set had 50 demonstrations, 19 of them successful.
 """
@@ -59,27 +59,20 @@ def collect(
     out: Path, episodes: int, seed: int, noise_std: float, aim_std: float, log=print, state: bool = False
 ) -> list[dict]:
     """`state`: serve the twin with its `state` observation entry, so the files hold `obs.state`."""
-    from envserver import RemoteEnv, procs
+    from envserver import RemoteEnv, launch
 
     out.mkdir(parents=True, exist_ok=True)
-    port = procs.free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     key = "rlenv/baxter-demos"
-    argv = ["serve", ENV_ID, "--key", key, "--listen", endpoint, "--record", str(out)]
-    if state:
-        argv += ["--env-kwargs", json.dumps({"state": True})]
-    server = procs.start(argv, timeout_s=60.0)
-    try:
-        env = RemoteEnv(key, connect=[endpoint], client="scripted-demonstrator")
+    kwargs = {"state": True} if state else None
+    # Leaving the block stops the server, whose recorder files the last episode on shutdown, and
+    # raises launch.ServerExitError if it exited with a code other than 0 (its stderr says why).
+    with launch.start_server(ENV_ID, key, record=out, env_kwargs=kwargs, timeout_s=60.0) as server:
+        env = RemoteEnv(server.prefix, connect=[server.endpoint], client="scripted-demonstrator")
         try:
             demonstrator = ScriptedDemonstrator(noise_std=noise_std, aim_std=aim_std, seed=seed)
             outcomes = run_episodes(env, demonstrator, episodes, seed, log)
         finally:
             env.close()
-    finally:
-        code = procs.stop(server)  # the recorder writes the last episode on shutdown
-    if code != 0:
-        raise RuntimeError(f"the env server exited with code {code}; its stderr above says why")
     summary = {
         "env": ENV_ID,
         "episodes": episodes,

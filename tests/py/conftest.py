@@ -3,31 +3,18 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import secrets
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from envserver import ndarray, procs
-from envserver.connection import Connection
+from envserver import launch
+from envserver.client.connection import Connection
 from envserver.errors import ProtocolError
+from envserver.wire import ndarray
 
-
-@dataclass
-class Served:
-    proc: object
-    prefix: str
-    endpoint: str
-    boot: str
-
-    def stop(self) -> int:
-        return procs.stop(self.proc)
-
-    def kill(self) -> None:
-        self.proc.kill()
-        self.proc.wait()
+# The tests' servers are envserver.launch's: one implementation of starting and stopping them.
+Served = launch.ServerProcess
 
 
 def start_server(
@@ -38,15 +25,13 @@ def start_server(
     prefix: str | None = None,
     listen: bool = True,
 ) -> Served:
-    """A server on a free port (or `port`); `listen=False` leaves the endpoints to its Zenoh config."""
+    """A server on a free port (or `port`); `listen=False` leaves the endpoints to its Zenoh config
+    (which the test wrote to listen on `port`, so `endpoint` still names it)."""
     prefix = prefix or f"rlenv/test-{secrets.token_hex(3)}"
-    endpoint = f"tcp/127.0.0.1:{port or procs.free_port()}"
-    argv = ["serve", env, "--key", prefix, *(["--listen", endpoint] if listen else []), *args]
-    if kwargs:
-        argv += ["--env-kwargs", json.dumps(kwargs)]
-    proc = procs.start(argv)
-    boot = proc.ready_line.rsplit("boot ", 1)[1].rstrip(")")
-    return Served(proc, prefix, endpoint, boot)
+    endpoint = f"tcp/127.0.0.1:{port or launch.free_port()}"
+    served = launch.start_server(env, prefix, *args, listen=endpoint if listen else False, env_kwargs=kwargs)
+    served.endpoint = endpoint
+    return served
 
 
 @contextlib.contextmanager
@@ -56,9 +41,9 @@ def running(*args, **kw):
     try:
         yield served
     finally:
-        if served.proc.poll() is None:
+        if served.running:
             served.kill()
-        procs.stop(served.proc)
+        served.stop(check=False)
 
 
 @pytest.fixture
@@ -73,9 +58,9 @@ def serve():
 
     yield make
     for served in started:
-        if served.proc.poll() is None:
+        if served.running:
             served.kill()
-        procs.stop(served.proc)
+        served.stop(check=False)
 
 
 def f32(*values) -> dict:

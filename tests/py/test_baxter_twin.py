@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 import py_envs  # noqa: F401 - registers the ids
 from conftest import running
-from envserver import procs
+from envserver import launch
 from py_envs.baxter import arm, camera, envelope, kinematics
 from py_envs.baxter.collect import collect
 from py_envs.baxter.demo import ScriptedDemonstrator
@@ -305,7 +305,7 @@ def test_demonstrations_are_recorded_through_the_server(tmp_path):
 
 
 def test_serving_the_real_env_without_a_robot_fails_naming_what_is_missing():
-    port = procs.free_port()
+    port = launch.free_port()
     argv = ["serve", "py_envs/BaxterInsertion-v0", "--key", "rlenv/no-robot", "--listen", f"tcp/127.0.0.1:{port}"]
     argv += ["--env-kwargs", json.dumps({"port": 1})]
     done = subprocess.run([sys.executable, "-m", "envserver", *argv], capture_output=True, text=True, timeout=60)

@@ -15,7 +15,7 @@ import secrets
 import subprocess
 import time
 
-from envserver import procs, zconf
+from envserver import launch, zconf
 
 AGENT = os.environ.get("AGENT_BIN", "target/release/agent")
 CLIENT = str(zconf.DEFAULT_CONFIG.parent / "client.json5")
@@ -30,11 +30,11 @@ def rows(path) -> list[dict]:
 
 
 def test_training_goes_on_after_the_router_between_agent_and_env_restarts(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{procs.free_port()}"
-    router = procs.start(["router", "--listen", endpoint])
+    endpoint = f"tcp/127.0.0.1:{launch.free_port()}"
+    router = launch.start(["router", "--listen", endpoint])
     key = f"rlenv/blip-{secrets.token_hex(3)}"
     serve = ["serve", "py_envs/Mock-v0", "--key", key, "--zenoh-config", CLIENT, "--connect", endpoint]
-    server = procs.start([*serve, "--env-kwargs", '{"step_delay_s": 0.05}'])
+    server = launch.start([*serve, "--env-kwargs", '{"step_delay_s": 0.05}'])
     out = tmp_path / "run"
     train = [AGENT, "train", "--env", key, "--obs-key", "vec", "--episodes", "8", "--iterations", "5"]
     train += ["--batch", "8", "--reconnect", "30", "--zenoh-config", CLIENT, "--connect", endpoint, "--out", str(out)]
@@ -47,9 +47,9 @@ def test_training_goes_on_after_the_router_between_agent_and_env_restarts(tmp_pa
             time.sleep(0.02)
         time.sleep(0.2)  # into the next episode's steps (each 50 ms)
         router.kill()
-        procs.stop(router)
+        launch.stop(router)
         time.sleep(2.5)  # past the 1 s transport lease: both sides see the other's token vanish
-        router = procs.start(["router", "--listen", endpoint])
+        router = launch.start(["router", "--listen", endpoint])
         _, err = agent.communicate(timeout=120)
         assert agent.returncode == 0, err
         assert "back after" in err, err

@@ -11,7 +11,7 @@ import sys
 import pytest
 import zenoh
 
-from envserver import cli, procs, zconf
+from envserver import cli, launch, zconf
 
 
 def test_every_flag_has_a_help_text():
@@ -57,9 +57,9 @@ def test_durations_must_be_finite_and_not_negative(flag, value, capsys):
 
 
 def test_echo_answers_zenoh_and_unix_with_the_prepared_size(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{procs.free_port()}"
+    endpoint = f"tcp/127.0.0.1:{launch.free_port()}"
     path = str(tmp_path / "echo.sock")
-    echo = procs.start(
+    echo = launch.start(
         ["echo", "--key", "rlbench/echo-test", "--reply-bytes", "1234", "--listen", endpoint, "--unix", path]
     )
     session = zenoh.open(zconf.make_config(connect=[endpoint]))
@@ -79,7 +79,7 @@ def test_echo_answers_zenoh_and_unix_with_the_prepared_size(tmp_path):
                 assert struct.unpack("<I", head)[0] == 1234 and body == replies[0]
     finally:
         session.close()
-        assert procs.stop(echo) == 0
+        assert launch.stop(echo) == 0
 
 
 def test_bench_prints_a_row_per_size(tmp_path):

@@ -8,7 +8,8 @@ import gymnasium
 import numpy as np
 import pytest
 
-from envserver import envload, protocol
+from envserver.server import envload
+from envserver.wire import protocol
 
 
 class _Constrained(gymnasium.Env):
@@ -61,7 +62,7 @@ def test_metadata_gives_default_timeouts_and_canonical_constraints():
 
 
 def test_an_ee_box_without_a_hard_envelope_gets_nil_for_it_in_canonical_order():
-    from envserver.constraints import canonical
+    from envserver.wire.constraints import canonical
 
     chain = [{"axis": [0, 0, 1], "type": "revolute", "origin_xyz": [0, 0, 0], "origin_rpy": [0, 0, 0]}]
     box = {"upper": [1, 1, 1], "lower": [0, 0, 0], "type": "ee_box", "obs_key": "q", "chain": chain, "tool": {}}

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from envserver import RemoteEnv, procs
+from envserver import RemoteEnv, launch
 from envserver.errors import BadEndpoint, UsageError, endpoint_list, zenoh_reason
 
 MOCK = "py_envs/Mock-v0"
@@ -106,7 +106,7 @@ def assert_one_clear_line(code: int, stderr: str, *words: str) -> None:
 
 
 def listen() -> list[str]:
-    return ["--listen", f"tcp/127.0.0.1:{procs.free_port()}"]
+    return ["--listen", f"tcp/127.0.0.1:{launch.free_port()}"]
 
 
 CASES = {

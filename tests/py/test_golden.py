@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from envserver import errors, protocol
-from envserver.space_values import Decoder
+from envserver import errors
+from envserver.wire import protocol
+from envserver.wire.space_values import Decoder
 
 GOLDEN = pathlib.Path(__file__).resolve().parents[2] / "schemas" / "golden"
 INDEX = json.loads((GOLDEN / "index.json").read_text())

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import array, f32, start_server
-from envserver import procs
-from envserver.connection import Connection
+from envserver import launch
+from envserver.client.connection import Connection
 from envserver.errors import ProtocolError
 from mock_model import image
 
@@ -40,7 +40,7 @@ def test_sigterm_withdraws_the_alive_token_and_exits_cleanly(serve):
 
 
 def test_episode_ids_differ_across_restarts_so_old_steps_are_stale(raw):
-    port = procs.free_port()
+    port = launch.free_port()
     first = start_server(port=port, prefix="rlenv/test-restart")
     try:
         r = raw(first)
@@ -62,7 +62,7 @@ def test_episode_ids_differ_across_restarts_so_old_steps_are_stale(raw):
         assert caught.value.code == "stale_step"
     finally:
         second.kill()
-        procs.stop(second.proc)
+        launch.stop(second.proc)
 
 
 def test_an_env_that_cannot_be_made_exits_with_an_error(tmp_path):
@@ -71,7 +71,7 @@ def test_an_env_that_cannot_be_made_exits_with_an_error(tmp_path):
 
 
 def test_a_zenoh_config_file_replaces_the_default(serve, raw, tmp_path):
-    port = procs.free_port()
+    port = launch.free_port()
     config = tmp_path / "zenoh.json5"
     endpoint = f"tcp/127.0.0.1:{port}"
     config.write_text(
@@ -83,7 +83,7 @@ def test_a_zenoh_config_file_replaces_the_default(serve, raw, tmp_path):
         assert r.status()["boot"] == served.boot
     finally:
         served.kill()
-        procs.stop(served.proc)
+        launch.stop(served.proc)
 
 
 def test_seed_flag_seeds_the_first_unseeded_reset_and_max_steps_truncate(serve, raw):

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from conftest import f32
-from envserver import protocol
+from envserver.wire import protocol
 from mock_model import image, rollout, start_x, vec
 
 

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from envserver import RemoteEnv, ServerGone, protocol
+from envserver import RemoteEnv, ServerGone
 from envserver.errors import EpisodeOver, LeaseHeld, NotFinite
+from envserver.wire import protocol
 from mock_model import image, rollout, start_x, vec
 
 # What check_env says about any RemoteEnv (no gymnasium registration) or about the Mock's unbounded

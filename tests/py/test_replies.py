@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from envserver import errors, protocol, replies
-from envserver.space_values import Decoder, Encoder
-from envserver.values import Encoded
+from envserver import errors
+from envserver.wire import protocol, replies
+from envserver.wire.space_values import Decoder, Encoder
+from envserver.wire.values import Encoded
 
 OBS_SPACES = [
     spaces.Box(0, 255, (4, 4, 3), np.uint8),

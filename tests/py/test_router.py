@@ -16,7 +16,7 @@ import subprocess
 
 import pytest
 
-from envserver import procs, zconf
+from envserver import launch, zconf
 
 AGENT = os.environ.get("AGENT_BIN", "target/release/agent")
 CLIENT = str(zconf.DEFAULT_CONFIG.parent / "client.json5")
@@ -72,16 +72,16 @@ def run_agent(ns: str, router_ip: str, *args: str, timeout: float = 120) -> subp
 def test_agent_trains_on_an_env_in_another_namespace_through_the_router(hosts, tmp_path):
     ns, addrs = hosts
     (env_router, env_ip), (agent_router, _) = addrs["env"], addrs["agent"]
-    router = procs.start(
+    router = launch.start(
         ["router", "--listen", f"tcp/{env_router}:7447", "--listen", f"tcp/{agent_router}:7447"],
         wrap=netns(ns["router"]),
     )
     key = f"rlenv/hosts-{secrets.token_hex(3)}"
     serve = ["serve", "py_envs/Mock-v0", "--key", key, "--zenoh-config", CLIENT, "--connect", f"tcp/{env_router}:7447"]
-    server = procs.start(serve, wrap=netns(ns["env"]))
+    server = launch.start(serve, wrap=netns(ns["env"]))
     vec_key = f"{key}-vec"
     vec_serve = [*serve[:3], vec_key, *serve[4:], "--num-envs", "4"]
-    vec_server = procs.start(vec_serve, wrap=netns(ns["env"]))
+    vec_server = launch.start(vec_serve, wrap=netns(ns["env"]))
     try:
         # No route between the two hosts except through the router's.
         direct = subprocess.run(
@@ -103,11 +103,11 @@ def test_agent_trains_on_an_env_in_another_namespace_through_the_router(hosts, t
         assert '"n":4' in bench.stdout, bench.stdout
 
         # Without the router the env is out of reach.
-        procs.stop(router)
+        launch.stop(router)
         gone = run_agent(ns["agent"], agent_router, "spec", "--env", key, "--connect-timeout", "2", timeout=30)
         assert gone.returncode != 0 and "router (client mode) running" in gone.stderr, gone.stderr
     finally:
         for p in (vec_server, server, router):
             if p.poll() is None:
                 p.kill()
-            procs.stop(p)
+            launch.stop(p)

@@ -23,10 +23,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from envserver import procs, protocol, zconf
+from envserver import launch, zconf
 from envserver.client import RemoteEnv
-from envserver.connection import Connection
+from envserver.client.connection import Connection
 from envserver.errors import ProtocolError
+from envserver.wire import protocol
 
 REPO = Path(__file__).resolve().parents[2]
 TEMPLATES = REPO / "schemas" / "zenoh"
@@ -121,13 +122,13 @@ def servers(pki, probe):
     started, endpoints = [], {}
     try:
         for name in ("env-a", "env-b"):
-            endpoints[name] = f"tls/127.0.0.1:{procs.free_port()}"
+            endpoints[name] = f"tls/127.0.0.1:{launch.free_port()}"
             argv = ["serve", "py_envs/Mock-v0", "--key", f"rlenv/{name}", "--zenoh-config", pki["server"]]
-            started.append(procs.start([*map(str, argv), "--listen", endpoints[name]], env=probe[0]))
+            started.append(launch.start([*map(str, argv), "--listen", endpoints[name]], env=probe[0]))
         yield endpoints
     finally:
         for proc in started:
-            procs.stop(proc)
+            launch.stop(proc)
 
 
 def seen(config: Path, prefix: str, endpoint: str, within_s: float = WAIT_S) -> set[str]:
@@ -298,14 +299,14 @@ def shared(pki, tmp_path_factory) -> dict[str, tuple[str, str]]:
     started, out = [], {}
     try:
         for kind, prefix in (("bound", "rlenv/shared"), ("open", "rlenv/open")):
-            endpoint = f"tls/127.0.0.1:{procs.free_port()}"
+            endpoint = f"tls/127.0.0.1:{launch.free_port()}"
             argv = ["serve", "py_envs/Mock-v0", "--key", prefix, "--zenoh-config", d / f"{kind}.json5"]
-            started.append(procs.start([*map(str, argv), "--listen", endpoint]))
+            started.append(launch.start([*map(str, argv), "--listen", endpoint]))
             out[kind] = (prefix, endpoint)
         yield out
     finally:
         for proc in started:
-            procs.stop(proc)
+            launch.stop(proc)
 
 
 def holder_within(conn: Connection, expected: str | None, within_s: float) -> str | None:

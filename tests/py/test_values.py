@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from envserver import errors, ndarray, protocol, values
-from envserver import spaces as wire_spaces
-from envserver.space_values import Decoder, Encoder
+from envserver import errors
+from envserver.wire import ndarray, protocol, values
+from envserver.wire import spaces as wire_spaces
+from envserver.wire.space_values import Decoder, Encoder
 
 
 @pytest.mark.parametrize("dtype", list(ndarray.DTYPES))

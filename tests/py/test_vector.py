@@ -10,9 +10,10 @@ import pytest
 
 import mock_model as mm
 from conftest import array, f32, running, start_server
-from envserver import procs, protocol
-from envserver.connection import Connection
+from envserver import launch
+from envserver.client.connection import Connection
 from envserver.errors import ProtocolError
+from envserver.wire import protocol
 
 N = 4
 
@@ -24,7 +25,7 @@ def vec_server(tmp_path_factory):
     served.record = record
     yield served
     served.kill()
-    procs.stop(served.proc)
+    launch.stop(served.proc)
 
 
 @pytest.fixture
@@ -228,7 +229,7 @@ def test_an_instance_that_cannot_start_stops_the_server_cleanly(tmp_path):
 
 
 def test_the_batch_reply_bytes_are_canonical():
-    from envserver.batch import Gather
+    from envserver.server.batch import Gather
 
     step = protocol.encode(
         protocol.StepReply(1, 1, {"a": 1}, -0.5, False, False, {"is_success": False}),

@@ -17,10 +17,11 @@ import pytest
 
 import mock_model as mm
 from conftest import array, f32, running
-from envserver import procs, protocol
-from envserver.connection import Connection
+from envserver import launch
+from envserver.client.connection import Connection
 from envserver.errors import ProtocolError
-from envserver.instance import threads_wanted
+from envserver.server.instance import threads_wanted
+from envserver.wire import protocol
 
 N = 5
 
@@ -191,13 +192,13 @@ def test_auto_takes_the_envs_hint_else_one_thread():
     ],
 )
 def test_the_server_says_which_threads_it_chose(kwargs, flag, want):
-    port = procs.free_port()
+    port = launch.free_port()
     argv = ["serve", "py_envs/Mock-v0", "--key", f"rlenv/t-{secrets.token_hex(3)}", "--listen", f"tcp/127.0.0.1:{port}"]
     argv += ["--num-envs", "3", "--env-threads", flag]
     if kwargs:
         argv += ["--env-kwargs", json.dumps(kwargs)]
-    proc = procs.start(argv, stderr=subprocess.PIPE)
-    procs.stop(proc)
+    proc = launch.start(argv, stderr=subprocess.PIPE)
+    launch.stop(proc)
     log = proc.stderr.read()
     proc.stderr.close()
     assert f"env threads: {want}" in log, log
@@ -205,4 +206,4 @@ def test_the_server_says_which_threads_it_chose(kwargs, flag, want):
 
 def test_env_threads_must_be_known():
     with pytest.raises(RuntimeError, match="exit code 2"):
-        procs.start(["serve", "py_envs/Mock-v0", "--key", "rlenv/x", "--num-envs", "2", "--env-threads", "two"])
+        launch.start(["serve", "py_envs/Mock-v0", "--key", "rlenv/x", "--num-envs", "2", "--env-threads", "two"])

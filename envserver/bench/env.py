@@ -1,7 +1,7 @@
 """`envserver bench ENV`: how fast an env steps and renders in this process (no server, no Zenoh).
 
-    python -m envserver.envbench all            # the paper's envs, each setting that matters
-    python -m envserver.envbench py_envs/CheetahPixels-v0 --env-kwargs '{"direct_64": true}'
+    python -m envserver.bench.env all            # the paper's envs, each setting that matters
+    python -m envserver.bench.env py_envs/CheetahPixels-v0 --env-kwargs '{"direct_64": true}'
 
 For each env: a reset, warm-up steps, then `--steps` timed steps (an episode that ends is reset,
 outside the timing), and `--renders` timed calls of the env's `render_observation()` (rendering
@@ -25,9 +25,9 @@ import time
 import gymnasium
 import numpy as np
 
-from envserver import envload
 from envserver.cliargs import Parser, count, json_map, positive, seed
 from envserver.errors import UsageError
+from envserver.server import envload
 
 # The paper's envs: (label, env id, kwargs, goal: (what, limit in ms), policy as module:function).
 # Named as strings only: the server imports an env package only through an id's namespace.

@@ -22,11 +22,20 @@ from pathlib import Path
 
 import zenoh
 
-from envserver import protocol, zconf
-from envserver.batch import BatchStep
-from envserver.instance import ENV_THREADS, EnvThread, Instance, QueryReply, ServeOptions, payload_of, threads_wanted
-from envserver.service import guarded
-from envserver.state import LeaseBook
+from envserver import zconf
+from envserver.server.batch import BatchStep
+from envserver.server.instance import (
+    ENV_THREADS,
+    EnvThread,
+    Instance,
+    QueryReply,
+    ServeOptions,
+    payload_of,
+    threads_wanted,
+)
+from envserver.server.service import guarded
+from envserver.server.state import LeaseBook
+from envserver.wire import protocol
 
 __all__ = ["ServeOptions", "Server", "serve"]
 

@@ -27,9 +27,10 @@ import time
 import gymnasium
 import numpy as np
 
-from envserver import procs, protocol
+from envserver import launch
 from envserver.cliargs import Parser, positive, seconds, sizes_list
-from envserver.connection import Connection
+from envserver.client.connection import Connection
+from envserver.wire import protocol
 
 SIZES = (1, 4, 16, 64)
 HEADER = [
@@ -66,7 +67,7 @@ def _reply_bytes(prefix: str, endpoint: str, n: int) -> int:
 
 def sync_vector_us(n: int, batches: int) -> list[float]:
     """µs per `SyncVectorEnv.step` of N in-process Mocks made as the server makes them."""
-    from envserver import envload
+    from envserver.server import envload
 
     envs = gymnasium.vector.SyncVectorEnv([lambda: envload.make_env("py_envs/Mock-v0", {}, 10**9)] * n)
     try:
@@ -86,17 +87,17 @@ def sync_vector_us(n: int, batches: int) -> list[float]:
 
 
 def measure(agent: str, n: int, batches: int, env_threads: str = "auto") -> dict:
-    env_ep = f"tcp/127.0.0.1:{procs.free_port()}"
-    echo_ep = f"tcp/127.0.0.1:{procs.free_port()}"
+    env_ep = f"tcp/127.0.0.1:{launch.free_port()}"
+    echo_ep = f"tcp/127.0.0.1:{launch.free_port()}"
     prefix = f"rlbench/vec{n}"
     serve = ["serve", "py_envs/Mock-v0", "--key", prefix, "--listen", env_ep, "--num-envs", str(n)]
     serve += ["--env-threads", env_threads]
-    server = procs.start([*serve, "--max-episode-steps", str(10**9)], stderr=subprocess.DEVNULL)
+    server = launch.start([*serve, "--max-episode-steps", str(10**9)], stderr=subprocess.DEVNULL)
     echo = None
     try:
         size = _reply_bytes(prefix, env_ep, n)
         echo_args = ["echo", "--key", f"{prefix}-echo", "--reply-bytes", str(size), "--listen", echo_ep]
-        echo = procs.start(echo_args, stderr=subprocess.DEVNULL)
+        echo = launch.start(echo_args, stderr=subprocess.DEVNULL)
         cmd = [agent, "bench", "batch", "--env", prefix, "--connect", env_ep, "--echo-key", f"{prefix}-echo"]
         cmd += ["--echo-connect", echo_ep, "--batches", str(batches), "--json"]
         sync = sync_vector_us(n, batches)
@@ -111,8 +112,8 @@ def measure(agent: str, n: int, batches: int, env_threads: str = "auto") -> dict
         return result
     finally:
         if echo is not None:
-            procs.stop(echo)
-        procs.stop(server)
+            launch.stop(echo)
+        launch.stop(server)
 
 
 def row(m: dict) -> list[str]:
@@ -160,10 +161,10 @@ def fleet_main(argv: list[str]) -> int:
     servers, keys, eps = [], [], []
     try:
         for k in range(4):
-            ep, key = f"tcp/127.0.0.1:{procs.free_port()}", f"rlbench/fleet{k}"
+            ep, key = f"tcp/127.0.0.1:{launch.free_port()}", f"rlbench/fleet{k}"
             serve = ["serve", "py_envs/Mock-v0", "--key", key, "--listen", ep, "--max-episode-steps", str(10**9)]
             serve += ["--env-kwargs", json.dumps({"step_delay_s": args.step_delay})]
-            servers.append(procs.start(serve, stderr=subprocess.DEVNULL))
+            servers.append(launch.start(serve, stderr=subprocess.DEVNULL))
             keys.append(key)
             eps.append(ep)
         cmd = [args.agent, "bench", "fleet", "--envs", ",".join(keys), "--steps", str(args.steps), "--json"]
@@ -173,7 +174,7 @@ def fleet_main(argv: list[str]) -> int:
         rows = json.loads([line for line in out.splitlines() if line.startswith("[")][-1])
     finally:
         for proc in servers:
-            procs.stop(proc)
+            launch.stop(proc)
     base = rows[0]["together"]
     table = [
         [str(r["servers"]), f"{r['together']:.0f}", f"{r['in_turn']:.0f}", f"{r['together'] / base:.2f}"] for r in rows

@@ -28,13 +28,13 @@ import time
 import gymnasium
 import numpy as np
 
-from envserver import protocol
 from envserver.errors import Internal, NotReset, ProtocolError
-from envserver.recorder import Recorder
-from envserver.replies import ReplyWriter, info_wire
-from envserver.space_values import Decoded, Decoder, Encoder
-from envserver.state import State
-from envserver.watchdog import Watchdog
+from envserver.server.recorder import Recorder
+from envserver.server.state import State
+from envserver.server.watchdog import Watchdog
+from envserver.wire import protocol
+from envserver.wire.replies import ReplyWriter, info_wire
+from envserver.wire.space_values import Decoded, Decoder, Encoder
 
 log = logging.getLogger("envserver")
 

@@ -12,8 +12,8 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from envserver import constraints, ndarray, spaces, values
 from envserver.errors import BadRequest
+from envserver.wire import constraints, ndarray, spaces, values
 
 _CLIENT_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 

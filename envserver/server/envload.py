@@ -32,8 +32,8 @@ import math
 import gymnasium
 from gymnasium.envs.registration import find_highest_version, get_env_id, load_env_creator, parse_env_id
 
-from envserver import protocol
 from envserver.errors import UsageError
+from envserver.wire import protocol
 
 DEFAULT_RESET_S = 30.0
 DEFAULT_STEP_S = 10.0

@@ -21,8 +21,9 @@ import threading
 
 import zenoh
 
-from envserver import protocol, zconf
-from envserver.instance import QueryReply
+from envserver import zconf
+from envserver.server.instance import QueryReply
+from envserver.wire import protocol
 
 log = logging.getLogger("envserver")
 _LEN = struct.Struct("<I")

@@ -21,8 +21,8 @@ from typing import Any, ClassVar
 
 import msgpack
 
-from envserver import fields as k
 from envserver.errors import BadRequest, ProtocolError, UnsupportedVersion
+from envserver.wire import fields as k
 
 VERSION = 1
 ENCODING = "application/msgpack"

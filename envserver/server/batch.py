@@ -23,10 +23,10 @@ import time
 
 import zenoh
 
-from envserver import protocol, replies
 from envserver.errors import BadRequest, ProtocolError, Timeout
-from envserver.instance import Instance, QueryReply, payload_of
-from envserver.service import guarded
+from envserver.server.instance import Instance, QueryReply, payload_of
+from envserver.server.service import guarded
+from envserver.wire import protocol, replies
 
 
 class Gather:

@@ -34,12 +34,13 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from envserver import envload, protocol
 from envserver.errors import ProtocolError
-from envserver.recorder import Recorder
-from envserver.service import Service, guarded
-from envserver.state import LeaseBook, State
-from envserver.watchdog import Watchdog
+from envserver.server import envload
+from envserver.server.recorder import Recorder
+from envserver.server.service import Service, guarded
+from envserver.server.state import LeaseBook, State
+from envserver.server.watchdog import Watchdog
+from envserver.wire import protocol
 
 log = logging.getLogger("envserver")
 ENCODING = zenoh.Encoding(protocol.ENCODING)

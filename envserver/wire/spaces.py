@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from envserver import ndarray
 from envserver.errors import BadRequest
+from envserver.wire import ndarray
 
 KINDS = ("box", "discrete", "multi_discrete", "multi_binary", "dict", "tuple")
 

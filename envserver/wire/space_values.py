@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-from envserver import ndarray
 from envserver.errors import BadRequest, DtypeMismatch, NotFinite, OutOfBounds, ShapeMismatch
+from envserver.wire import ndarray
 
 
 def _fmt(arr: np.ndarray) -> str:

@@ -8,7 +8,7 @@ their own order (adding a constraint type is a compatible change, §10).
 
 from __future__ import annotations
 
-from envserver import values
+from envserver.wire import values
 
 _ORDER = {
     "joint_box": ("type", "obs_key", "lower", "upper", "action_integrates"),

@@ -27,9 +27,10 @@ import time
 import numpy as np
 import zenoh
 
-from envserver import procs, protocol, zconf
+from envserver import launch, zconf
 from envserver.client import RemoteEnv
-from envserver.values import Encoded
+from envserver.wire import protocol
+from envserver.wire.values import Encoded
 
 SIZES = (("small", (1, 1)), ("12 KB", (64, 64)))
 ROUNDS = 5
@@ -46,7 +47,8 @@ def stats(samples_us: list[float]) -> dict:
     }
 
 
-def _time(fn, n: int) -> list[float]:
+def time_calls(fn, n: int) -> list[float]:
+    """Seconds of each of `n` calls of `fn`."""
     out = []
     clock = time.perf_counter
     for _ in range(n):
@@ -104,11 +106,11 @@ def _measure_python(env: RemoteEnv, action: np.ndarray, echo_ep: str, unix_path:
         gc.freeze()  # this process's start-up objects: no full collection walks them mid-measurement
         samples = {name: [] for name in runs}
         for fn in runs.values():
-            _time(fn, WARMUP)
+            time_calls(fn, WARMUP)
         per_round = max(1, steps // ROUNDS)
         for _ in range(ROUNDS):
             for name, fn in runs.items():
-                samples[name] += _time(fn, per_round)
+                samples[name] += time_calls(fn, per_round)
         return {name: stats(s) for name, s in samples.items()}
     finally:
         unix.sock.close()
@@ -154,13 +156,13 @@ def bench(steps: int, agent: str | None, markdown: bool) -> int:
 
 
 def _bench_size(label: str, shape: tuple[int, int], steps: int, agent: str | None, tmp: str) -> list[list[str]]:
-    env_ep = f"tcp/127.0.0.1:{procs.free_port()}"
-    echo_ep = f"tcp/127.0.0.1:{procs.free_port()}"
+    env_ep = f"tcp/127.0.0.1:{launch.free_port()}"
+    echo_ep = f"tcp/127.0.0.1:{launch.free_port()}"
     unix_path = os.path.join(tmp, f"echo-{shape[0]}.sock")
     prefix = "rlbench/mock"
     serve = ["serve", "py_envs/Mock-v0", "--key", prefix, "--listen", env_ep]
     serve += ["--env-kwargs", json.dumps({"image_shape": list(shape)}), "--max-episode-steps", str(10**9)]
-    mock = procs.start(serve, stderr=subprocess.DEVNULL)
+    mock = launch.start(serve, stderr=subprocess.DEVNULL)
     echo = None
     rows = []
     try:
@@ -169,7 +171,7 @@ def _bench_size(label: str, shape: tuple[int, int], steps: int, agent: str | Non
             action = np.zeros(env.action_space.shape, dtype=env.action_space.dtype)
             size = _reply_size(env, action)
             echo_args = ["echo", "--key", "rlbench/echo", "--reply-bytes", str(size), "--listen", echo_ep]
-            echo = procs.start([*echo_args, "--unix", unix_path], stderr=subprocess.DEVNULL)
+            echo = launch.start([*echo_args, "--unix", unix_path], stderr=subprocess.DEVNULL)
             rows.append(_row("python", f"{label} ({size} B)", _measure_python(env, action, echo_ep, unix_path, steps)))
         finally:
             env.close()  # the agent needs the lease
@@ -178,6 +180,6 @@ def _bench_size(label: str, shape: tuple[int, int], steps: int, agent: str | Non
             rows.append(_row("rust", f"{label} ({size} B)", measured))
     finally:
         if echo is not None:
-            procs.stop(echo)
-        procs.stop(mock)
+            launch.stop(echo)
+        launch.stop(mock)
     return rows

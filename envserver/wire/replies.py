@@ -25,8 +25,8 @@ import msgpack
 import numpy as np
 from gymnasium import spaces
 
-from envserver import ndarray, values
-from envserver.space_values import array_form
+from envserver.wire import ndarray, values
+from envserver.wire.space_values import array_form
 
 _F64 = struct.Struct(">d")
 _SMALL_UINT = [bytes((n,)) for n in range(128)]

@@ -5,7 +5,7 @@ actions (no episode ends), in interleaved rounds so a shared machine's drift hit
 
 - ours: `envserver serve` and `RemoteEnv.step` (Zenoh, msgpack);
 - dm_env_rpc: DeepMind's env protocol over gRPC (protobuf tensors), served by a small server of
-  our own (`python -m envserver.peerbench dm-env-rpc-server`, the Mock behind dm_env_rpc's
+  our own (`python -m envserver.bench.peers dm-env-rpc-server`, the Mock behind dm_env_rpc's
   `Environment` service) and stepped through `dm_env_adaptor.DmEnvAdaptor`, its own client;
 - AsyncVectorEnv: `gymnasium.vector.AsyncVectorEnv` with one worker process (a pipe, and the
   observation in shared memory): the floor of stepping an env in another process on one machine.
@@ -28,10 +28,11 @@ import time
 
 import numpy as np
 
-from envserver import envload, procs
-from envserver.bench import ROUNDS, WARMUP, _time, stats
+from envserver import launch
+from envserver.bench.step import ROUNDS, WARMUP, stats, time_calls
 from envserver.cliargs import Parser, positive
 from envserver.client import RemoteEnv
+from envserver.server import envload
 
 IMAGE = (64, 64)
 MAKE = ("py_envs/Mock-v0", {"image_shape": list(IMAGE)}, 10**9)
@@ -148,7 +149,7 @@ class _DmEnvRpcClient:
         grpc, _, _, _ = _dm_env_rpc()
         from dm_env_rpc.v1 import connection, dm_env_adaptor
 
-        cmd = [sys.executable, "-m", "envserver.peerbench", "dm-env-rpc-server"]
+        cmd = [sys.executable, "-m", "envserver.bench.peers", "dm-env-rpc-server"]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         line = self.proc.stdout.readline()
         if not line.startswith("dm_env_rpc: serving on "):
@@ -193,14 +194,14 @@ class _AsyncVectorClient:
 
 class _Ours:
     def __init__(self):
-        self.endpoint = f"tcp/127.0.0.1:{procs.free_port()}"
+        self.endpoint = f"tcp/127.0.0.1:{launch.free_port()}"
         serve = ["serve", MAKE[0], "--key", "rlbench/peers", "--listen", self.endpoint]
         serve += ["--env-kwargs", json.dumps(MAKE[1]), "--max-episode-steps", str(MAKE[2])]
-        self.proc = procs.start(serve, stderr=subprocess.DEVNULL)
+        self.proc = launch.start(serve, stderr=subprocess.DEVNULL)
         try:
             self.env = RemoteEnv("rlbench/peers", connect=[self.endpoint])
         except BaseException:
-            procs.stop(self.proc)
+            launch.stop(self.proc)
             raise
         self.env.reset(seed=0)
         self.action = np.zeros(self.env.action_space.shape, self.env.action_space.dtype)
@@ -210,7 +211,7 @@ class _Ours:
 
     def close(self) -> None:
         self.env.close()
-        procs.stop(self.proc)
+        launch.stop(self.proc)
 
 
 PEERS = (
@@ -233,11 +234,11 @@ def measure(steps: int) -> dict[str, dict | str]:
         gc.freeze()  # start-up objects: no full collection walks them mid-measurement
         samples = {name: [] for name in runs}
         for fn in runs.values():
-            _time(fn, WARMUP)
+            time_calls(fn, WARMUP)
         per_round = max(1, steps // ROUNDS)
         for _ in range(ROUNDS):
             for name, fn in runs.items():
-                samples[name] += _time(fn, per_round)
+                samples[name] += time_calls(fn, per_round)
         results.update({name: stats(s) for name, s in samples.items()})
     finally:
         for run in runs.values():
@@ -259,7 +260,7 @@ def rows(results: dict[str, dict | str]) -> list[list[str]]:
 def main(argv: list[str]) -> int:
     if argv[:1] == ["dm-env-rpc-server"]:
         return serve_dm_env_rpc()
-    from envserver.batchbench import render
+    from envserver.bench.batch import render
 
     p = Parser(prog="envserver bench peers", description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=positive, default=2000, metavar="N", help="timed steps per peer (2000)")

@@ -28,11 +28,11 @@ import threading
 
 import gymnasium
 
-from envserver import protocol
-from envserver.connection import DEFAULT_TIMEOUT_S, Connection
+from envserver.client.connection import DEFAULT_TIMEOUT_S, Connection
 from envserver.errors import NoReply, ProtocolError, ShapeMismatch, Timeout, endpoint_list
-from envserver.space_values import Decoder, Encoder
-from envserver.values import Encoded
+from envserver.wire import protocol
+from envserver.wire.space_values import Decoder, Encoder
+from envserver.wire.values import Encoded
 
 log = logging.getLogger("envserver")
 SLACK_S = 2.0  # §8: a client waits the spec's bound + 2 s

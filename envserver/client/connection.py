@@ -19,8 +19,9 @@ import time
 
 import zenoh
 
-from envserver import protocol, zconf
+from envserver import zconf
 from envserver.errors import NoReply, ServerGone, error_for
+from envserver.wire import protocol
 
 DEFAULT_TIMEOUT_S = 5.0
 GONE_GRACE_S = 1.5  # how long an unanswered query waits to learn whether the server died (lease: 1 s)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 
-from envserver import values
+from envserver.wire import values
 
 log = logging.getLogger("envserver")
 
@@ -142,7 +142,7 @@ class Recorder:
         arrays["terminated"] = np.array(ep.terminated, dtype=bool)
         arrays["truncated"] = np.array(ep.truncated, dtype=bool)
         arrays["is_success"] = np.array(ep.is_success, dtype=bool)
-        arrays["info_json"] = _utf8(json.dumps([_json(values.from_wire(i)) for i in ep.infos], allow_nan=False))
+        arrays["info_json"] = _utf8(json.dumps([json_safe(values.from_wire(i)) for i in ep.infos], allow_nan=False))
         meta = {**self.meta, "episode": ep.episode, "seed": ep.seed, "termination": ep.termination}
         keys = ("env", "boot", "episode", "seed", "termination", "spec_sha256", "action_low", "action_high")
         meta = {k: meta[k] for k in keys if k in meta}
@@ -165,9 +165,10 @@ def _utf8(text: str) -> np.ndarray:
     return np.frombuffer(text.encode("utf-8"), dtype=np.uint8).copy()
 
 
-def _json(value: object) -> object:
+def json_safe(value: object) -> object:
+    """`value` as strict JSON: arrays as lists, non-finite floats as strings, bytes as hex."""
     if isinstance(value, np.ndarray):
-        return _json(value.tolist())
+        return json_safe(value.tolist())
     if isinstance(value, float):
         if math.isnan(value):
             return "NaN"
@@ -175,9 +176,9 @@ def _json(value: object) -> object:
             return "Infinity" if value > 0 else "-Infinity"
         return value
     if isinstance(value, dict):
-        return {k: _json(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_json(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, bytes):
         return {"$bin": value.hex()}
     return value

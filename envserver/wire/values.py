@@ -13,8 +13,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from envserver import ndarray
 from envserver.errors import BadRequest
+from envserver.wire import ndarray
 
 _PLAIN = (str, bool, bytes, type(None))
 _INT_RANGE = (-(2**63), 2**64)
