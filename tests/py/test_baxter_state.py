@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from scipy.spatial.transform import Rotation
-from test_baxter_real import FakeBaxter
 
 import py_envs  # noqa: F401 - registers the ids
 from py_envs.baxter import arm
@@ -25,6 +24,7 @@ from py_envs.baxter.demo import ScriptedDemonstrator
 from py_envs.baxter.real import BaxterInsertionRealEnv, RealBaxterBackend
 from py_envs.baxter.task import STATE_LAYOUT, STATE_SIZE, BaxterInsertionEnv
 from py_envs.baxter.twin import BaxterInsertionTwinEnv
+from test_baxter_real import FakeBaxter
 
 MEAN = {"start_pose": arm.MEAN_POSE.tolist()}
 SLICES = {}

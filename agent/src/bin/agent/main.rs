@@ -105,13 +105,13 @@ struct PlotArgs {
     /// A run directory (with metrics.csv) or an experiment directory (METHOD/seedK/metrics.csv).
     dir: PathBuf,
     /// Episodes per success window (Table I: 50).
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = agent::report::ReportOptions::default().success.window)]
     window: usize,
     /// Equal blocks of episodes for returns.md's mean returns (3: episodes 1–10, 11–20, 21–30 of 30).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = agent::report::ReportOptions::default().returns.blocks)]
     blocks: usize,
     /// Savitzky–Golay smoothing (window 21, order 1) of the mean curves.
-    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    #[arg(long, default_value_t = agent::report::ReportOptions::default().plot.smooth, action = clap::ArgAction::Set)]
     smooth: bool,
     /// Success of the exploration episodes (the paper's executions) or of the evaluation episodes.
     #[arg(long, default_value = "explore", value_parser = ["explore", "eval"])]
