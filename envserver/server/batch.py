@@ -25,7 +25,7 @@ import zenoh
 
 from envserver.errors import BadRequest, ProtocolError, Timeout
 from envserver.server.instance import Instance, QueryReply, payload_of
-from envserver.server.service import guarded
+from envserver.server.service import guarded, refuse
 from envserver.wire import protocol, replies
 
 
@@ -103,10 +103,15 @@ class BatchStep:
         self.step_s = instances[0].service.spec.timeouts.step_s
         first = instances[0].service.spec
         # Then one decoder checks every item's action (an env may, oddly, differ per instance).
-        self._one_action_space = all(
+        one_action_space = all(
             i.service.spec.action_space == first.action_space and i.service.spec.clip_actions == first.clip_actions
             for i in instances
         )
+        self._decoder = instances[0].service.action_decoder if one_action_space else None
+        # Fixed once the instances are made: looked up per item otherwise.
+        self._services = [i.service for i in instances]
+        threads = {i.env_thread for i in instances}
+        self._one_thread = threads.pop() if len(threads) == 1 else None
         self._pending: collections.deque[tuple[float, Gather]] = collections.deque()
         self._tick = tick
         # A daemon: it holds nothing that needs closing, and ends with the server's process.
@@ -131,12 +136,12 @@ class BatchStep:
 
     def handle(self, reply: QueryReply, payload: bytes | None) -> None:
         arrived = time.monotonic()
-        req = protocol.decode_step_batch(payload, self.max_bytes)
+        lease, steps = protocol.step_batch_items(payload, self.max_bytes)
         n = len(self.instances)
-        indices = [item.i for item in req.steps]
-        for i in indices:
-            if i >= n:
-                raise BadRequest(f"step_batch names instance {i}; this server has {n} (0 … {n - 1})")
+        indices = [item[0] for item in steps]
+        if indices and max(indices) >= n:
+            i = next(i for i in indices if i >= n)
+            raise BadRequest(f"step_batch names instance {i}; this server has {n} (0 … {n - 1})")
         if len(set(indices)) != len(indices):
             raise BadRequest("step_batch names an instance twice; one step per instance per batch")
         gather = Gather(reply, indices)
@@ -144,22 +149,27 @@ class BatchStep:
             reply.ok(replies.batch_reply([]))
             return
         self._pending.append((arrived + self.step_s, gather))
-        instances, lease = self.instances, req.lease
-        threads = {instances[i].env_thread for i in indices}
-        if len(threads) == 1:
-            threads.pop().submit(self._step_all, gather, (lease, req.steps))
+        instances = self.instances
+        thread = self._one_thread
+        if thread is None:
+            threads = {instances[i].env_thread for i in indices}
+            thread = threads.pop() if len(threads) == 1 else None
+        if thread is not None:
+            thread.submit(self._step_all, gather, (lease, steps))
             return
-        for k, item in enumerate(req.steps):
-            service = instances[item.i].service
-            instances[item.i].submit(service.step_item, gather.slot(k), (lease, item.episode, item.t, item.action))
+        for k, (i, episode, t, action) in enumerate(steps):
+            instances[i].submit(self._services[i].step_item, gather.slot(k), (lease, episode, t, action))
 
     def _step_all(self, gather: Gather, work: tuple) -> None:
         """On the env thread all the items' instances share: each item in turn, their actions
         checked together first."""
         lease, steps = work
-        instances = self.instances
-        raw = [item.action for item in steps]
-        actions = instances[0].service.action_decoder.many(raw) if self._one_action_space else [None] * len(raw)
-        for k, item in enumerate(steps):
-            args = (lease, item.episode, item.t, item.action, actions[k])
-            guarded(instances[item.i].service.step_item, gather.slot(k), args)
+        services = self._services
+        decoder = self._decoder
+        checked = decoder.many([item[3] for item in steps]) if decoder is not None else [None] * len(steps)
+        for k, (i, episode, t, action) in enumerate(steps):
+            slot = Slot(gather, k)
+            try:  # `guarded`, without a call and an argument tuple per item
+                services[i].step_request(slot, lease, episode, t, action, checked[k])
+            except Exception as exc:
+                refuse(slot, exc, "step_item")

@@ -34,9 +34,10 @@ from envserver.server.state import State
 from envserver.server.watchdog import Watchdog
 from envserver.wire import protocol
 from envserver.wire.replies import ReplyWriter, info_wire
-from envserver.wire.space_values import Decoded, Decoder, Encoder
+from envserver.wire.space_values import Decoder, Encoder
 
 log = logging.getLogger("envserver")
+_monotonic = time.monotonic  # the step path reads the clock twice per step
 
 
 class Service:
@@ -139,15 +140,13 @@ class Service:
         self.step_request(reply, req.lease, req.episode, req.t, req.action)
 
     def step_item(self, reply, item: tuple) -> None:
-        """An item of `step_batch`: `(lease, episode, t, action, decoded action or None)`."""
+        """An item of `step_batch`: `(lease, episode, t, action, checked action or None)`."""
         self.step_request(reply, *item)
 
-    def step_request(
-        self, reply, lease: str, episode: int, t: int, raw_action: object, decoded: Decoded | None = None
-    ) -> None:
-        """A decoded step, from `<prefix>/step` or an item of `step_batch`; `decoded` is the action
+    def step_request(self, reply, lease: str, episode: int, t: int, raw_action: object, checked: object = None) -> None:
+        """A decoded step, from `<prefix>/step` or an item of `step_batch`; `checked` is the action
         when its batch checked it already (`Decoder.many`: only an action accepted unchanged)."""
-        started = time.monotonic()
+        started = _monotonic()
         state = self.state
         with state.lock:
             state.check_lease(lease, started)
@@ -156,29 +155,37 @@ class Service:
                 state.refresh(started)
                 reply.ok(cached)
                 return
-            action = decoded if decoded is not None else self.action_decoder(raw_action)
+            if checked is None:
+                action = self.action_decoder(raw_action)
+                checked, clipped = action.value, action.clipped
+            else:
+                clipped = False
             generation = state.begin(started)
         asked = (episode, t)
-        self.watchdog.watch(reply, started + self._step_s, self._step_late)
+        watchdog = self.watchdog
+        watchdog.watch(reply, started + self._step_s, self._step_late)
         result = obs = info = None
         reward, terminated, truncated = 0.0, False, False
         try:
-            obs, reward, terminated, truncated, raw_info = self.env.step(action.value)
+            obs, reward, terminated, truncated, raw_info = self.env.step(checked)
             reward, terminated, truncated = float(reward), bool(terminated), bool(truncated)
-            applied = self._action_encoder(action.value) if action.clipped else None
             writer = self._writer
-            if self.recorder is None:
-                info_bytes = writer.info(raw_info, terminated, truncated, applied)
-            else:  # the recorder keeps the wire form
-                info = info_wire(raw_info, terminated, truncated, applied)
-                info_bytes = writer.pack(info)
-            result = writer.step(episode, t + 1, obs, reward, terminated, truncated, info_bytes)
+            if self.recorder is None and not clipped:
+                result = writer.step_with_info(episode, t + 1, obs, reward, terminated, truncated, raw_info)
+            else:
+                applied = self._action_encoder(checked) if clipped else None
+                if self.recorder is None:
+                    info_bytes = writer.info(raw_info, terminated, truncated, applied)
+                else:  # the recorder keeps the wire form
+                    info = info_wire(raw_info, terminated, truncated, applied)
+                    info_bytes = writer.pack(info)
+                result = writer.step(episode, t + 1, obs, reward, terminated, truncated, info_bytes)
         finally:
-            self.watchdog.clear()
+            watchdog.clear()
             with state.lock:
-                installed = state.finish_step(generation, asked, result, terminated or truncated, time.monotonic())
+                installed = state.finish_step(generation, asked, result, terminated or truncated, _monotonic())
                 if installed and self.recorder is not None:
-                    self.recorder.add(action.value, obs, reward, terminated, truncated, info)
+                    self.recorder.add(checked, obs, reward, terminated, truncated, info)
         reply.ok(result)
 
     def render(self, reply, payload: bytes | None) -> None:
@@ -206,8 +213,14 @@ def guarded(handler, reply, payload: bytes | None) -> None:
     """Run a handler; a refusal becomes its error reply, anything unexpected an `internal` one."""
     try:
         handler(reply, payload)
-    except ProtocolError as exc:
-        reply.err(exc)
     except Exception as exc:
-        log.exception("%s failed", getattr(handler, "__name__", "handler"))
-        reply.err(Internal(f"the env raised {type(exc).__name__}: {exc}"))
+        refuse(reply, exc, getattr(handler, "__name__", "handler"))
+
+
+def refuse(reply, exc: Exception, what: str) -> None:
+    """What `guarded` answers for `exc`, raised by the handler named `what`."""
+    if isinstance(exc, ProtocolError):
+        reply.err(exc)
+        return
+    log.error("%s failed", what, exc_info=exc)
+    reply.err(Internal(f"the env raised {type(exc).__name__}: {exc}"))

@@ -308,6 +308,13 @@ def decode_step(payload: bytes | None, max_bytes: int = DEFAULT_MAX_REQUEST_BYTE
 
 def decode_step_batch(payload: bytes | None, max_bytes: int = DEFAULT_MAX_REQUEST_BYTES) -> StepBatchRequest:
     """`decode(StepBatchRequest, ...)`, one pass over well-formed items as `decode_step` does."""
+    lease, items = step_batch_items(payload, max_bytes)
+    return StepBatchRequest(VERSION, lease, [StepItem(*item) for item in items])
+
+
+def step_batch_items(payload: bytes | None, max_bytes: int = DEFAULT_MAX_REQUEST_BYTES) -> tuple[str, list[tuple]]:
+    """`decode_step_batch` as the server uses it: the lease and each item as a tuple
+    `(i, episode, t, action)`, with no object made per item."""
     value = unpack(payload, max_bytes)
     v, lease, steps = value.get("v"), value.get("lease"), value.get("steps")
     if v == VERSION and type(v) is int and type(lease) is str and type(steps) is list:
@@ -320,10 +327,11 @@ def decode_step_batch(payload: bytes | None, max_bytes: int = DEFAULT_MAX_REQUES
                 break
             if i < 0 or episode < 0 or t < 0:
                 break
-            items.append(StepItem(i, episode, t, x["action"]))
+            items.append((i, episode, t, x["action"]))
         else:
-            return StepBatchRequest(v, lease, items)
-    return StepBatchRequest.from_wire(value)
+            return lease, items
+    req = StepBatchRequest.from_wire(value)
+    return req.lease, [(item.i, item.episode, item.t, item.action) for item in req.steps]
 
 
 def spec_hash(spec: EnvSpec) -> str:

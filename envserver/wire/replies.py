@@ -6,7 +6,9 @@ step. A `ReplyWriter` is compiled once per observation space instead: everything
 except the changing values (keys, map and array headers, each ndarray's dtype, shape and `bin`
 header) is packed once, so a reply is a join of constant chunks and the arrays' bytes. The bytes
 are exactly those of `protocol.encode` (tests/py/test_replies.py holds every space and value
-kind to that).
+kind to that). An observation whose space is a Box-like space or a Dict of them, with every array
+already of the space's dtype and shape (the usual env), is written in one loop with no call per
+leaf; anything else takes the leaf-by-leaf writer.
 
 `info` is written as `values.to_wire` would have it, with the server's additions of PROTOCOL.md
 §7 (`is_success` first when the env has none, `termination`, `applied_action`); the usual info
@@ -116,6 +118,34 @@ def _writer(space: spaces.Space, what: str) -> Writer:
     raise ValueError(f"{what}: space {space!r} has no protocol form")
 
 
+_WHOLE = object()  # a leaf that is the whole observation (a Box-like space)
+
+
+# Up to this size an array's bytes are copied out (`tobytes`), above it joined as a view: numpy
+# makes a small copy faster than a memoryview.
+_COPY_MAX = 4096
+
+
+def _flat_leaves(space: spaces.Space) -> list[tuple[bytes, object, np.dtype, tuple, bool]] | None:
+    """A Box-like space, or a Dict of them, as `(constant bytes before the data, key, dtype,
+    shape, whether to copy)` per leaf: the layout `ReplyWriter` writes without a call per leaf.
+    None otherwise."""
+    array_like = (spaces.Box, spaces.MultiDiscrete, spaces.MultiBinary)
+    if isinstance(space, array_like):
+        subs = [(_WHOLE, space)]
+    elif isinstance(space, spaces.Dict) and all(isinstance(s, array_like) for s in space.spaces.values()):
+        subs = list(space.spaces.items())
+    else:
+        return None
+    leaves = []
+    for j, (key, sub) in enumerate(subs):
+        name, dt, shape = array_form(sub, "value" if key is _WHOLE else f"value[{key!r}]")
+        nbytes = math.prod(shape) * dt.itemsize
+        head = b"" if key is _WHOLE else (_map_header(len(subs)) if j == 0 else b"") + pack(key)
+        leaves.append((head + _leaf_prefix(name, list(shape), nbytes), key, dt, shape, nbytes <= _COPY_MAX))
+    return leaves
+
+
 _FIXMAP = [bytes((0x80 | n,)) for n in range(16)]
 _FIXARRAY = [bytes((0x90 | n,)) for n in range(16)]
 
@@ -162,6 +192,13 @@ _K_T, _K_OBS, _K_REWARD = pack("t"), pack("obs"), pack("reward")
 _K_TERMINATED, _K_TRUNCATED, _K_INFO = pack("terminated"), pack("truncated"), pack("info")
 _K_IS_SUCCESS, _K_TERMINATION = pack("is_success"), pack("termination")
 _ENDED = {True: pack("terminated"), False: pack("time_limit")}
+_K_REWARD_F64 = _K_REWARD + b"\xcb"
+# The bytes from `terminated` to the info map's key, for (terminated, truncated) as 0 to 3.
+_FLAGS = [
+    _K_TERMINATED + (_TRUE if done else _FALSE) + _K_TRUNCATED + (_TRUE if cut else _FALSE) + _K_INFO
+    for cut in (False, True)
+    for done in (False, True)
+]
 _CACHE_MAX = 256  # info keys and array layouts remembered; an env that invents keys per step stays bounded
 
 
@@ -170,6 +207,7 @@ class ReplyWriter:
 
     def __init__(self, observation_space: spaces.Space):
         self._obs = _writer(observation_space, "value")
+        self._leaves = _flat_leaves(observation_space)
         self._packer = msgpack.Packer(use_bin_type=True)
         self._keys: dict[str, bytes] = {}
         self._layouts: dict[tuple, bytes] = {}
@@ -241,14 +279,46 @@ class ReplyWriter:
 
     def step(self, episode: int, t: int, obs: object, reward: float, terminated: bool, truncated: bool, info: bytes):
         out = [_STEP_HEAD, uint(episode), _K_T, uint(t), _K_OBS]
-        self._obs(obs, out)
-        out += (_K_REWARD, f64(reward), _K_TERMINATED, _TRUE if terminated else _FALSE)
-        out += (_K_TRUNCATED, _TRUE if truncated else _FALSE, _K_INFO, info)
+        self._write_obs(obs, out)
+        out += (_K_REWARD_F64, _F64.pack(reward), _FLAGS[(1 if terminated else 0) + (2 if truncated else 0)], info)
         return b"".join(out)
+
+    def step_with_info(
+        self, episode: int, t: int, obs: object, reward: float, terminated: bool, truncated: bool, raw_info: object
+    ) -> bytes:
+        """`step(..., self.info(raw_info, terminated, truncated, None))` in one join."""
+        chunks = self._info_chunks(raw_info, terminated, truncated)
+        if chunks is None:
+            chunks = (self._packer.pack(info_wire(raw_info, terminated, truncated, None)),)
+        out = [_STEP_HEAD, uint(episode), _K_T, uint(t), _K_OBS]
+        self._write_obs(obs, out)
+        out += (_K_REWARD_F64, _F64.pack(reward), _FLAGS[(1 if terminated else 0) + (2 if truncated else 0)])
+        out += chunks
+        return b"".join(out)
+
+    def _write_obs(self, obs: object, out: list) -> None:
+        """The observation's bytes onto `out`: arrays already of the space's dtype and shape in
+        one loop; anything else (a conversion, a space of another kind) leaf by leaf."""
+        leaves = self._leaves
+        if leaves is not None:
+            start = len(out)
+            try:
+                for head, key, dt, shape, copy in leaves:
+                    v = obs if key is _WHOLE else obs[key]
+                    if type(v) is not np.ndarray or v.shape != shape or (v.dtype is not dt and v.dtype != dt):
+                        break
+                    # Either way the C-order bytes, as the general writer joins them.
+                    out += (head, v.tobytes() if copy or not v.flags.c_contiguous else v.data)
+                else:
+                    return
+            except (KeyError, IndexError, TypeError):
+                pass  # the general writer below words what does not fit
+            del out[start:]
+        self._obs(obs, out)
 
     def reset(self, episode: int, t: int, obs: object, info: bytes) -> bytes:
         out = [_RESET_HEAD, uint(episode), _K_T, uint(t), _K_OBS]
-        self._obs(obs, out)
+        self._write_obs(obs, out)
         out += (_K_INFO, info)
         return b"".join(out)
 

@@ -104,9 +104,10 @@ class Decoder:
         found: list = []
         return self._parse(value, found), found
 
-    def many(self, values: list) -> list[Decoded | None]:
+    def many(self, values: list) -> list[np.ndarray | None]:
         """The actions of a batch, decoded together where each is a well-formed Box action inside
-        its bounds (what `__call__` would accept unchanged); None where `__call__` must decide."""
+        its bounds (what `__call__` would accept unchanged, so `Decoded(value, False)`); None
+        where `__call__` must decide."""
         if self._fast is None or len(values) < 4:  # below that, one numpy pass costs more than it saves
             return [None] * len(values)
         return self._fast.many(values)
@@ -229,6 +230,8 @@ class _DiscreteLeaf(_Leaf):
         return False
 
 
+# Up to this many values in a batch, `_FastBox._all_inside` checks them as Python numbers.
+_SMALL_BATCH = 256
 _STRUCT_CODES = {"uint8": "B", "int8": "b", "int32": "i", "int64": "q", "float32": "f", "float64": "d"}
 
 
@@ -248,6 +251,7 @@ class _FastBox:
         if self.leaf.small and self.size and (self.leaf.uniform is not None or not self.leaf.bounded):
             self.values_of = struct.Struct(f"<{self.size}{_STRUCT_CODES[name]}").unpack
         self.lo, self.hi = self.leaf.uniform or (-math.inf, math.inf)
+        self.low_row, self.high_row = space.low.ravel(), space.high.ravel()
 
     def _data(self, value: object) -> bytes | None:
         """The data of an ndarray sent as the space says, else None."""
@@ -277,23 +281,45 @@ class _FastBox:
             arr = arr.reshape(self.shape)
         return Decoded(arr, leaf.check(arr, self.clip))
 
-    def many(self, values: list) -> list[Decoded | None]:
-        """Each well-formed action inside the box, checked with the others in one numpy pass."""
-        out: list[Decoded | None] = [None] * len(values)
-        rows = [(k, data) for k, v in enumerate(values) if (data := self._data(v)) is not None]
-        if not rows or not self.size:
+    def many(self, values: list) -> list[np.ndarray | None]:
+        """Each well-formed action inside the box, checked with the others in one pass."""
+        out: list[np.ndarray | None] = [None] * len(values)
+        keys, datas, data_of = [], [], self._data
+        for k, v in enumerate(values):
+            if (data := data_of(v)) is not None:
+                keys.append(k)
+                datas.append(data)
+        if not keys or not self.size:
             return out
         # One buffer for the batch: each action is a row view of it, writable, owned by no one else.
-        stacked = np.frombuffer(bytearray(b"".join(d for _, d in rows)), dtype=self.dt).reshape(len(rows), *self.shape)
-        flat = stacked.reshape(len(rows), self.size)
+        stacked = np.frombuffer(bytearray(b"".join(datas)), dtype=self.dt).reshape(len(keys), *self.shape)
+        flat = stacked.reshape(len(keys), self.size)
+        if self._all_inside(flat):
+            # The usual batch: every action accepted unchanged, so no row needs a verdict of its own.
+            for k, row in zip(keys, stacked, strict=True):
+                out[k] = row
+            return out
         leaf = self.leaf
-        ok = np.isfinite(flat).all(axis=1) if leaf.is_float else np.ones(len(rows), bool)
+        ok = np.isfinite(flat).all(axis=1) if leaf.is_float else np.ones(len(keys), bool)
         if leaf.bounded:
-            ok &= (flat >= leaf.low.ravel()).all(axis=1) & (flat <= leaf.high.ravel()).all(axis=1)
-        for (k, _), row, good in zip(rows, stacked, ok.tolist(), strict=True):
+            ok &= (flat >= self.low_row).all(axis=1) & (flat <= self.high_row).all(axis=1)
+        for k, row, good in zip(keys, stacked, ok.tolist(), strict=True):
             if good:
-                out[k] = Decoded(row, False)
+                out[k] = row
         return out
+
+    def _all_inside(self, flat: np.ndarray) -> bool:
+        """Whether every value of the batch is finite (float boxes) and inside the bounds."""
+        leaf = self.leaf
+        if self.values_of is not None and flat.size <= _SMALL_BATCH:
+            # As Python numbers: cheaper than numpy's per-call cost for a few dozen values.
+            vals = flat.ravel().tolist()
+            if leaf.is_float and not all(map(math.isfinite, vals)):
+                return False
+            return not leaf.bounded or (self.lo <= min(vals) and max(vals) <= self.hi)
+        if leaf.is_float and not np.isfinite(flat).all():
+            return False
+        return not leaf.bounded or bool((flat >= self.low_row).all() and (flat <= self.high_row).all())
 
 
 def _fast_box(space: spaces.Space, what: str, clip: bool) -> _FastBox | None:

@@ -150,6 +150,11 @@ def test_step_requests_decode_as_the_field_checks_do(wire):
         batch = protocol.pack({"v": wire["v"], "lease": wire.get("lease"), "steps": steps})
         got = outcome(protocol.decode_step_batch, batch)
         assert got == outcome(protocol.decode, protocol.StepBatchRequest, batch)
+        tuples = outcome(protocol.step_batch_items, batch)
+        if isinstance(got, tuple):
+            assert tuples == got
+        else:
+            assert tuples == (got.lease, [(s.i, s.episode, s.t, s.action) for s in got.steps])
 
 
 BOXES = [
@@ -191,3 +196,88 @@ def test_the_fast_box_decoder_agrees_with_the_general_one(space, clip):
             assert a.clipped == b.clipped and a.value.flags.writeable
             np.testing.assert_array_equal(a.value, b.value)
             assert a.value.dtype == b.value.dtype and a.value.shape == b.value.shape
+
+
+@pytest.mark.parametrize("space", OBS_SPACES, ids=str)
+@pytest.mark.parametrize("info", INFOS[:6], ids=range(6))
+def test_a_step_with_its_info_is_the_step_with_the_info_bytes(space, info):
+    space.seed(1)
+    writer = replies.ReplyWriter(space)
+    for terminated, truncated in [(False, False), (True, False), (False, True), (True, True)]:
+        obs = space.sample()
+        info_bytes = writer.info(info, terminated, truncated, None)
+        want = writer.step(7, 300, obs, -0.25, terminated, truncated, info_bytes)
+        assert writer.step_with_info(7, 300, obs, -0.25, terminated, truncated, info) == want
+        assert want == reference_step(space, 7, 300, obs, -0.25, terminated, truncated, info)
+
+
+FLAT = spaces.Dict({"a": spaces.Box(-1, 1, (2, 3), np.float32), "b": spaces.MultiDiscrete([3, 4])})
+
+
+def test_observations_of_other_dtypes_or_layouts_encode_as_the_encoder_says():
+    writer = replies.ReplyWriter(FLAT)
+    base = np.arange(12, dtype=np.float32).reshape(3, 4) / 12
+    for a, b in [
+        (base[:2, :3], np.array([1, 2])),  # a non-contiguous view; int64 already
+        (base[:2, :3].astype(np.float64), np.array([1, 2], np.int32)),  # converted to the space's dtypes
+        (np.asfortranarray(base[:2, :3]), [2, 3]),  # Fortran order, a list
+        (base[:2, :3].astype(">f4"), (0, 1)),  # big-endian
+    ]:
+        obs = {"a": a, "b": b, "extra": "ignored"}
+        got = writer.step(1, 2, obs, 0.5, False, False, b"\x80")
+        want = protocol.encode(protocol.StepReply(1, 2, Encoded(Encoder(FLAT)(obs)), 0.5, False, False, {}))
+        assert got == want
+        assert protocol.unpack(got)["obs"]["a"]["data"] == np.ascontiguousarray(a, np.float32).tobytes()
+
+
+def test_a_flat_obs_that_does_not_fit_fails_as_the_encoder_does():
+    for space, bad in [
+        (FLAT, {"a": np.zeros((3, 2), np.float32), "b": np.zeros(2, np.int64)}),
+        (FLAT, {"a": np.zeros((2, 3), np.float32)}),
+        (FLAT, [np.zeros((2, 3), np.float32)]),
+        (spaces.Box(0, 1, (2,), np.float32), np.zeros(3, np.float32)),
+    ]:
+        writer = replies.ReplyWriter(space)
+        with pytest.raises(Exception) as fast:
+            writer.step(1, 1, bad, 0.0, False, False, b"\x80")
+        with pytest.raises(Exception) as general:
+            Encoder(space)(bad)
+        assert (type(fast.value), str(fast.value)) == (type(general.value), str(general.value))
+
+
+@pytest.mark.parametrize("space", BOXES, ids=str)
+@pytest.mark.parametrize("clip", [False, True])
+def test_a_batch_of_actions_is_checked_as_each_action_would_be(space, clip):
+    name, shape = str(np.dtype(space.dtype)), list(space.shape)
+    decoder = Decoder(space, clip=clip)
+    space.seed(2)
+    good = [nd(name, shape, space.sample()) for _ in range(300)]  # past _SMALL_BATCH values: numpy's check
+    outside = (np.nan, np.inf, -np.inf, 50.0, -50.0) if space.dtype.kind == "f" else (50, 300)
+    bad = [nd(name, shape, np.full(shape, v)) for v in outside]
+    bad += [nd("float16", shape, np.zeros(shape)), None, {"dtype": name, "shape": shape, "data": b"\x00"}]
+    for batch in (good[:4], good[:6] + bad, good, bad + good[:3]):
+        got = decoder.many(batch)
+        assert len(got) == len(batch)
+        for wire, value in zip(batch, got, strict=True):
+            one = outcome(decoder, wire)
+            accepted = not isinstance(one, tuple) and not one.clipped
+            # An empty box has nothing to check together: each such action takes the one-by-one path.
+            together = accepted and isinstance(wire, dict) and wire["dtype"] == name and space.shape != (0,)
+            assert (value is not None) == together, wire
+            if value is not None:
+                np.testing.assert_array_equal(value, one.value)
+                assert value.dtype == one.value.dtype and value.shape == one.value.shape
+                assert value.flags.writeable
+    assert decoder.many(good[:3]) == [None] * 3  # too few to check together
+
+
+def test_large_observations_join_as_views_with_the_same_bytes():
+    space = spaces.Dict({"pixels": spaces.Box(0, 255, (64, 64, 3), np.uint8), "v": spaces.Box(-1, 1, (1,))})
+    writer = replies.ReplyWriter(space)
+    pixels = np.arange(64 * 64 * 6, dtype=np.uint64).astype(np.uint8).reshape(64, 128, 3)
+    for image in (pixels[:, :64], pixels[:, ::2], np.ascontiguousarray(pixels[:, ::2])):
+        obs = {"pixels": image, "v": np.zeros(1, np.float32)}
+        got = writer.step(3, 4, obs, 1.0, True, False, b"\x80")
+        want = protocol.encode(protocol.StepReply(3, 4, Encoded(Encoder(space)(obs)), 1.0, True, False, {}))
+        assert got == want
+        assert protocol.unpack(got)["obs"]["pixels"]["data"] == np.ascontiguousarray(image).tobytes()
