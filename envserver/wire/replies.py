@@ -278,10 +278,7 @@ class ReplyWriter:
         return head
 
     def step(self, episode: int, t: int, obs: object, reward: float, terminated: bool, truncated: bool, info: bytes):
-        out = [_STEP_HEAD, uint(episode), _K_T, uint(t), _K_OBS]
-        self._write_obs(obs, out)
-        out += (_K_REWARD_F64, _F64.pack(reward), _FLAGS[(1 if terminated else 0) + (2 if truncated else 0)], info)
-        return b"".join(out)
+        return self._step(episode, t, obs, reward, terminated, truncated, (info,))
 
     def step_with_info(
         self, episode: int, t: int, obs: object, reward: float, terminated: bool, truncated: bool, raw_info: object
@@ -290,10 +287,14 @@ class ReplyWriter:
         chunks = self._info_chunks(raw_info, terminated, truncated)
         if chunks is None:
             chunks = (self._packer.pack(info_wire(raw_info, terminated, truncated, None)),)
+        return self._step(episode, t, obs, reward, terminated, truncated, chunks)
+
+    def _step(self, episode: int, t: int, obs: object, reward: float, terminated: bool, truncated: bool, info) -> bytes:
+        """A step reply whose info map is the bytes `info` (a sequence of chunks)."""
         out = [_STEP_HEAD, uint(episode), _K_T, uint(t), _K_OBS]
         self._write_obs(obs, out)
         out += (_K_REWARD_F64, _F64.pack(reward), _FLAGS[(1 if terminated else 0) + (2 if truncated else 0)])
-        out += chunks
+        out += info
         return b"".join(out)
 
     def _write_obs(self, obs: object, out: list) -> None:
