@@ -26,6 +26,11 @@
 //! - `twin_critic`: TD3's clipped double Q (Fujimoto et al. 2018): two critics, each trained on
 //!   `r + γ (1 − terminated) min(Q′₁, Q′₂)`; the actor and the planner read the first.
 //! - `target_clip`: the target is clipped to the range of possible returns.
+//! - `success_absorbing`: a terminal transition with a positive reward (a success: the task
+//!   ended because it was done) is read as entering an absorbing state that keeps paying that
+//!   reward, `y = r / (1 − γ)`, instead of `y = r`. With a reward that pays while the task is
+//!   partly done and ends the episode when it is done, as the insertion task's, a terminal
+//!   success is otherwise worth less than hovering partly done; exits (r < 0) are unchanged.
 //! - `bc_weight`: behaviour cloning on demonstration transitions with the Q-filter of Nair et
 //!   al. 2018, `λ · mean(1[Q(z, a_demo) > Q(z, π(z))] · ‖π(z) − a_demo‖²)`.
 //!
@@ -103,6 +108,10 @@ pub struct DdpgConfig {
     /// Weight λ of the Q-filtered behaviour-cloning term on demonstration transitions.
     #[serde(default)]
     pub bc_weight: f64,
+    /// A terminal transition with r > 0 bootstraps from an absorbing state that keeps paying r
+    /// (see the module's docs).
+    #[serde(default)]
+    pub success_absorbing: bool,
 }
 
 /// The smallest standard deviation a state entry is divided by.
@@ -130,6 +139,7 @@ impl DdpgConfig {
             twin_critic: false,
             target_clip: None,
             bc_weight: 0.0,
+            success_absorbing: false,
         }
     }
 }
@@ -164,6 +174,8 @@ pub struct NStep {
     pub discount: Tensor,
     /// 1 where the episode terminated in z_{t+m} `[B, 1]`.
     pub terminated: Tensor,
+    /// r_{t+m−1}, the reward on arriving in z_{t+m} `[B, 1]` (what an absorbing success repeats).
+    pub r_last: Tensor,
 }
 
 /// A network with its own parameters.
@@ -352,8 +364,8 @@ impl Ddpg {
     }
 
     /// The critic's target `r + γ (1 − terminated) · next value`, detached: Q′(z′, π′(z′)), or
-    /// V′(Ψ(z′, π′(z′))); with `twin_critic` the smaller of the two targets; clipped with
-    /// `target_clip`.
+    /// V′(Ψ(z′, π′(z′))); with `twin_critic` the smaller of the two targets; with
+    /// `success_absorbing`, `r / (1 − γ)` at a terminal success; clipped with `target_clip`.
     /// With n-step returns (`b.n_step`), `Σ γ^k r_{t+k} + γ^m (1 − terminated) · next value`
     /// at z_{t+m} instead; for the V critic it is still V(z_{t+1}) that regresses on it.
     pub fn bellman_target(&self, b: &Batch, psi: Option<&Dynamics>) -> Result<Tensor> {
@@ -367,9 +379,19 @@ impl Ddpg {
         if let Some((_, target2)) = &self.critic2 {
             next_value = next_value.minimum(&target2.forward_frozen(&x_next)?)?;
         }
+        let (ret, terminated, r_last) = match &b.n_step {
+            None => (&b.r, &b.terminated, &b.r),
+            Some(n) => (&n.ret, &n.terminated, &n.r_last),
+        };
+        // What follows z_{t+m}: the bootstrap, or at an absorbing success Σ_{k≥0} γ^k r_last.
+        let mut beyond = ((1.0 - terminated)? * next_value)?;
+        if self.cfg.success_absorbing {
+            let success = (terminated * r_last.gt(0.0)?.to_dtype(r_last.dtype())?)?;
+            beyond = (beyond + (success * r_last)?.affine(1.0 / (1.0 - self.cfg.gamma), 0.0)?)?;
+        }
         let mut target = match &b.n_step {
-            None => (&b.r + ((1.0 - &b.terminated)? * next_value)? * self.cfg.gamma)?,
-            Some(n) => (&n.ret + ((1.0 - &n.terminated)? * next_value)?.mul(&n.discount)?)?,
+            None => (ret + (beyond * self.cfg.gamma)?)?,
+            Some(n) => (ret + beyond.mul(&n.discount)?)?,
         };
         if let Some((low, high)) = self.cfg.target_clip {
             target = target.clamp(low, high)?;

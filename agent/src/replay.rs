@@ -216,6 +216,22 @@ impl Replay {
         self.gather(&idx, device)
     }
 
+    /// A batch of `n` with `k` of its rows drawn from the first `count` slots (the
+    /// demonstrations, while the ring has not wrapped) and the rest from the whole buffer,
+    /// demonstrations first; both uniformly with replacement, from the buffer's random stream.
+    pub fn sample_with_first(
+        &mut self,
+        n: usize,
+        k: usize,
+        count: usize,
+        device: &Device,
+    ) -> candle_core::Result<Batch> {
+        assert!(k <= n && count > 0 && count <= self.len, "{k} of {n} from {count} first slots of {}", self.len);
+        let mut idx = self.draw(k, count);
+        idx.extend(self.draw(n - k, self.len));
+        self.gather(&idx, device)
+    }
+
     /// Whether sampled batches carry n-step returns with discount γ ([`crate::ddpg::NStep`]);
     /// `n` ≤ 1 turns them off. Like [`Replay::set_truncation_terminal`], a setting of the run.
     pub fn set_n_step(&mut self, n: usize, gamma: f64) {
@@ -277,6 +293,7 @@ impl Replay {
                         z_boot: Tensor::from_vec(gather_rows(&self.z_next, s, &last), (n, s), device)?,
                         discount: col(&|w| w.1 as f32)?,
                         terminated: col(&|w| self.ends(w.2) as f32)?,
+                        r_last: col(&|w| self.r[w.2])?,
                     })
                 }
             },
@@ -434,6 +451,7 @@ mod tests {
         assert_eq!(col(&n.ret), [4.0, 16.0, 16.0, 64.0, 64.0]);
         assert_eq!(col(&n.discount), [0.5, 0.25, 0.5, 0.25, 0.5]);
         assert_eq!(col(&n.terminated), [1.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(col(&n.r_last), [4.0, 16.0, 16.0, 64.0, 64.0], "the reward of k = 2, 4, 4, 6, 6");
         let boot: Vec<f32> = col(&n.z_boot).chunks(2).map(|z| z[0]).collect();
         assert_eq!(boot, [3.0, 5.0, 5.0, 7.0, 7.0], "z_next of k = 2, 4, 4, 6, 6");
         assert_eq!(col(&b.r), [4.0, 8.0, 16.0, 32.0, 64.0], "the one-step reward stays");
@@ -449,6 +467,23 @@ mod tests {
         cut.set_n_step(3, 0.5);
         let n = cut.gather(&[0], &Device::Cpu).unwrap().n_step.unwrap();
         assert_eq!((col(&n.ret), col(&n.discount)), (vec![0.1], vec![0.5]));
+    }
+
+    #[test]
+    fn a_batch_with_first_slots_puts_k_of_them_first_and_draws_the_rest_from_all() {
+        // 100 transitions, r = k; the first 4 stand for the demonstrations.
+        let mut r = Replay::new(200, 2, 1, 3);
+        (0..100).for_each(|k| r.push(&Transition { r: k as f32, ..t(k) }));
+        let mut seen_late = false;
+        for _ in 0..50 {
+            let b = r.sample_with_first(8, 3, 4, &Device::Cpu).unwrap();
+            let rs = b.r.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert!(rs[..3].iter().all(|&x| x < 4.0), "{rs:?}");
+            seen_late |= rs[3..].iter().any(|&x| x >= 4.0);
+        }
+        assert!(seen_late, "the rest comes from the whole buffer");
+        let all = r.sample_with_first(8, 0, 4, &Device::Cpu).unwrap();
+        assert_eq!(all.r.dims(), [8, 1]);
     }
 
     #[test]

@@ -54,7 +54,12 @@ fn small(critic: CriticKind) -> (Ddpg, Dynamics) {
 }
 
 fn small_with(critic: CriticKind, anchor_v: bool) -> (Ddpg, Dynamics) {
-    let cfg = DdpgConfig { hidden: vec![3, 2], gamma: 0.9, anchor_v, ..DdpgConfig::paper(2, 1, critic) };
+    small_of(DdpgConfig { anchor_v, ..DdpgConfig::paper(2, 1, critic) })
+}
+
+/// The small nets with `cfg`'s options, the sizes and γ 0.9 of [`small`], filled as it fills them.
+fn small_of(cfg: DdpgConfig) -> (Ddpg, Dynamics) {
+    let cfg = DdpgConfig { hidden: vec![3, 2], gamma: 0.9, ..cfg };
     let ddpg = Ddpg::new(cfg, 0, &CPU).unwrap();
     let psi = Dynamics::new(DynamicsConfig { hidden: vec![3], ..DynamicsConfig::paper(2, 1, 1) }, 0, &CPU).unwrap();
     for (phase, params) in [
@@ -451,6 +456,7 @@ fn the_n_step_target_sums_the_returns_and_discounts_the_bootstrap_by_gamma_to_th
             z_boot: z_boot.clone(),
             discount: t1(&[0.81, 0.729]),
             terminated: t1(&[0.0, 1.0]),
+            r_last: t1(&[0.3, -0.4]),
         };
         let b = Batch { n_step: Some(n_step), ..batch() };
         let y = ddpg.bellman_target(&b, psi).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
@@ -466,5 +472,50 @@ fn the_n_step_target_sums_the_returns_and_discounts_the_bootstrap_by_gamma_to_th
         let p = pred.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         let want = ((p[0] - y[0]).powi(2) + (p[1] - y[1]).powi(2)) as f64 / 2.0;
         close(loss, want, 1e-6);
+    }
+}
+
+/// With `success_absorbing` a terminal success (r > 0) is worth r / (1 − γ), by hand 0.8 / 0.1
+/// = 8 at γ 0.9; an exit (r < 0) and a non-terminal transition keep the plain target; n-step
+/// adds γ^m r_last / (1 − γ) to the return. For Q and V.
+#[test]
+fn an_absorbing_success_is_worth_its_reward_for_ever_and_an_exit_is_not() {
+    for critic in [CriticKind::Q, CriticKind::V] {
+        let (plain, psi) = small(critic);
+        let psi = (critic == CriticKind::V).then_some(&psi);
+        let absorbing = small_of(DdpgConfig { success_absorbing: true, ..DdpgConfig::paper(2, 1, critic) }).0;
+        let vec =
+            |d: &Ddpg, b: &Batch| d.bellman_target(b, psi).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        // Rows: a success, an exit, a success that did not end the episode.
+        let b = Batch {
+            z: t2(&[[0.3, -0.2], [0.1, 0.4], [0.0, 0.2]]),
+            a: t1(&[0.5, -0.7, 0.1]),
+            r: t1(&[0.8, -1.0, 0.6]),
+            z_next: t2(&[[0.2, 0.1], [-0.3, 0.6], [0.5, -0.1]]),
+            terminated: t1(&[1.0, 1.0, 0.0]),
+            n_step: None,
+        };
+        let (y0, y1) = (vec(&plain, &b), vec(&absorbing, &b));
+        close(y0[0] as f64, 0.8, 1e-7);
+        close(y1[0] as f64, 8.0, 1e-5);
+        close(y1[1] as f64, -1.0, 1e-7);
+        close(y1[2] as f64, y0[2] as f64, 1e-7);
+        assert!((y0[2] - 0.6).abs() > 1e-4, "{critic:?}: the bootstrap of the open row matters");
+        let n_step = agent::ddpg::NStep {
+            ret: t1(&[0.7, -0.2, 0.5]),
+            z_boot: b.z_next.clone(),
+            discount: t1(&[0.81, 0.729, 0.9]),
+            terminated: t1(&[1.0, 1.0, 0.0]),
+            r_last: t1(&[0.5, -1.0, 0.6]),
+        };
+        let b = Batch { n_step: Some(n_step), ..b };
+        let (y0, y1) = (vec(&plain, &b), vec(&absorbing, &b));
+        close(y1[0] as f64, 0.7 + 0.81 * 0.5 / 0.1, 1e-5);
+        close(y1[1] as f64, -0.2, 1e-7);
+        close(y1[2] as f64, y0[2] as f64, 1e-7);
+        // The clip still bounds it.
+        let cfg = DdpgConfig { target_clip: Some((-1.0, 3.0)), ..absorbing.config().clone() };
+        let clipped = small_of(cfg).0;
+        close(vec(&clipped, &b)[0] as f64, 3.0, 1e-7);
     }
 }

@@ -55,8 +55,13 @@ impl Trainer {
         }
         let state = latent * encoder.stack();
         let ddpg_cfg = DdpgConfig { target_clip: target_clip(cfg)?, ..ddpg_config(cfg, state, m) };
-        if cfg.demos.is_none() && (cfg.obs_norm || cfg.bc_weight != 0.0) && !restoring {
-            return Err(config_err("--obs-norm and --bc-weight learn from the demonstrations: pass --demos DIR"));
+        if cfg.demos.is_none() && (cfg.obs_norm || cfg.bc_weight != 0.0 || cfg.demo_fraction != 0.0) && !restoring {
+            return Err(config_err(
+                "--obs-norm, --bc-weight and --demo-fraction learn from the demonstrations: pass --demos DIR",
+            ));
+        }
+        if !(0.0..=1.0).contains(&cfg.demo_fraction) {
+            return Err(config_err(format!("--demo-fraction is a fraction in [0, 1], not {}", cfg.demo_fraction)));
         }
         let ddpg = Ddpg::new(ddpg_cfg, seed_for(cfg.seed, "ddpg"), &Device::Cpu)?;
         let psi = psi_of(cfg, latent, encoder.stack(), m, pretrained_psi.as_ref())?;
@@ -235,6 +240,7 @@ fn ddpg_config(cfg: &RunConfig, state: usize, m: usize) -> DdpgConfig {
         state_norm: cfg.obs_norm,
         twin_critic: cfg.twin_critic,
         bc_weight: cfg.bc_weight,
+        success_absorbing: cfg.success_absorbing,
         ..DdpgConfig::paper(state, m, cfg.critic)
     }
 }

@@ -103,6 +103,19 @@ pub struct RunConfig {
     /// insertion rewards uses 10, Vecerik et al. 2017). 1: the paper's one-step target.
     #[arg(long, default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub n_step: u64,
+    /// Read a terminal transition with a positive reward (a success) as entering an absorbing
+    /// state that keeps paying that reward: the critic's target there is r / (1 − γ) instead of
+    /// r (not in the paper; on the insertion task, which pays the inserted fraction every step
+    /// and ends the episode at 0.9, a success is otherwise worth less than hovering half in).
+    /// Exits (r < 0) keep their target. --target-clip still applies.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub success_absorbing: bool,
+    /// The fraction of every training batch drawn from the demonstrations in the buffer (the rest
+    /// from the whole buffer, demonstrations included), while the ring has not wrapped (not in
+    /// the paper, which only puts them in; DDPG from demonstrations keeps them in every batch,
+    /// Vecerik et al. 2017). 0: uniform batches. Needs --demos.
+    #[arg(long, default_value_t = 0.0, value_name = "F")]
+    pub demo_fraction: f64,
     /// Planning objective: f_Q (Eq. 11), f_r+Q (Eq. 12) or the final Q only.
     #[arg(long, value_enum, default_value_t = paper::trajopt().objective)]
     pub objective: Objective,

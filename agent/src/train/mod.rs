@@ -358,13 +358,20 @@ impl Trainer {
         let latent = self.psi.config().latent;
         let state = self.psi.config().state();
         let v_critic = self.ddpg.config().critic == crate::ddpg::CriticKind::V;
-        // Behaviour cloning reads the demonstrations in the buffer's first slots, which stay
-        // there until the ring wraps.
-        let bc =
-            self.cfg.bc_weight != 0.0 && self.demo_transitions > 0 && self.replay.pushed() <= self.replay.len() as u64;
+        // Behaviour cloning and --demo-fraction read the demonstrations in the buffer's first
+        // slots, which stay there until the ring wraps.
+        let unwrapped = self.demo_transitions > 0 && self.replay.pushed() <= self.replay.len() as u64;
+        let bc = self.cfg.bc_weight != 0.0 && unwrapped;
+        let from_demos = match unwrapped {
+            true => (self.cfg.demo_fraction * self.cfg.batch as f64).round() as usize,
+            false => 0,
+        };
         let mut total = 0.0;
         for _ in 0..n {
-            let b = self.replay.sample(self.cfg.batch, &Device::Cpu)?;
+            let b = match from_demos {
+                0 => self.replay.sample(self.cfg.batch, &Device::Cpu)?,
+                k => self.replay.sample_with_first(self.cfg.batch, k, self.demo_transitions, &Device::Cpu)?,
+            };
             let newest = b.z_next.narrow(1, state - latent, latent)?;
             total += self.psi.update(&b.z, &b.a, &newest)? as f64;
             let psi = v_critic.then_some(&self.psi);
