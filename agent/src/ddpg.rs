@@ -379,9 +379,9 @@ impl Ddpg {
         if let Some((_, target2)) = &self.critic2 {
             next_value = next_value.minimum(&target2.forward_frozen(&x_next)?)?;
         }
-        let (ret, terminated, r_last) = match &b.n_step {
-            None => (&b.r, &b.terminated, &b.r),
-            Some(n) => (&n.ret, &n.terminated, &n.r_last),
+        let (ret, terminated, r_last, discount) = match &b.n_step {
+            None => (&b.r, &b.terminated, &b.r, None),
+            Some(n) => (&n.ret, &n.terminated, &n.r_last, Some(&n.discount)),
         };
         // What follows z_{t+m}: the bootstrap, or at an absorbing success Σ_{k≥0} γ^k r_last.
         let mut beyond = ((1.0 - terminated)? * next_value)?;
@@ -389,9 +389,9 @@ impl Ddpg {
             let success = (terminated * r_last.gt(0.0)?.to_dtype(r_last.dtype())?)?;
             beyond = (beyond + (success * r_last)?.affine(1.0 / (1.0 - self.cfg.gamma), 0.0)?)?;
         }
-        let mut target = match &b.n_step {
+        let mut target = match discount {
             None => (ret + (beyond * self.cfg.gamma)?)?,
-            Some(n) => (ret + beyond.mul(&n.discount)?)?,
+            Some(d) => (ret + beyond.mul(d)?)?,
         };
         if let Some((low, high)) = self.cfg.target_clip {
             target = target.clamp(low, high)?;

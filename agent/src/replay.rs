@@ -211,9 +211,7 @@ impl Replay {
     /// A batch drawn uniformly from the first `count` slots (the demonstrations a run was seeded
     /// with, while the ring has not wrapped), with the buffer's own random stream.
     pub fn sample_first(&mut self, n: usize, count: usize, device: &Device) -> candle_core::Result<Batch> {
-        assert!(count > 0 && count <= self.len, "sampling {count} first slots of {}", self.len);
-        let idx = self.draw(n, count);
-        self.gather(&idx, device)
+        self.sample_with_first(n, n, count, device)
     }
 
     /// A batch of `n` with `k` of its rows drawn from the first `count` slots (the
