@@ -31,6 +31,9 @@
 //!   reward, `y = r / (1 − γ)`, instead of `y = r`. With a reward that pays while the task is
 //!   partly done and ends the episode when it is done, as the insertion task's, a terminal
 //!   success is otherwise worth less than hovering partly done; exits (r < 0) are unchanged.
+//! - `exit_absorbing`: the same for a terminal transition with a negative reward (an exit),
+//!   `y = r / (1 − γ)`, so that next to an absorbing success an exit keeps the weight the
+//!   reward gives it (−1 against 0.9 per step, rather than −1 against 0.9 / (1 − γ)).
 //! - `bc_weight`: behaviour cloning on demonstration transitions with the Q-filter of Nair et
 //!   al. 2018, `λ · mean(1[Q(z, a_demo) > Q(z, π(z))] · ‖π(z) − a_demo‖²)`.
 //!
@@ -112,6 +115,9 @@ pub struct DdpgConfig {
     /// (see the module's docs).
     #[serde(default)]
     pub success_absorbing: bool,
+    /// A terminal transition with r < 0 bootstraps from an absorbing state that keeps paying r.
+    #[serde(default)]
+    pub exit_absorbing: bool,
 }
 
 /// The smallest standard deviation a state entry is divided by.
@@ -140,6 +146,7 @@ impl DdpgConfig {
             target_clip: None,
             bc_weight: 0.0,
             success_absorbing: false,
+            exit_absorbing: false,
         }
     }
 }
@@ -365,7 +372,8 @@ impl Ddpg {
 
     /// The critic's target `r + γ (1 − terminated) · next value`, detached: Q′(z′, π′(z′)), or
     /// V′(Ψ(z′, π′(z′))); with `twin_critic` the smaller of the two targets; with
-    /// `success_absorbing`, `r / (1 − γ)` at a terminal success; clipped with `target_clip`.
+    /// `success_absorbing`, `r / (1 − γ)` at a terminal success, with `exit_absorbing` at a
+    /// terminal exit; clipped with `target_clip`.
     /// With n-step returns (`b.n_step`), `Σ γ^k r_{t+k} + γ^m (1 − terminated) · next value`
     /// at z_{t+m} instead; for the V critic it is still V(z_{t+1}) that regresses on it.
     pub fn bellman_target(&self, b: &Batch, psi: Option<&Dynamics>) -> Result<Tensor> {
@@ -383,11 +391,13 @@ impl Ddpg {
             None => (&b.r, &b.terminated, &b.r, None),
             Some(n) => (&n.ret, &n.terminated, &n.r_last, Some(&n.discount)),
         };
-        // What follows z_{t+m}: the bootstrap, or at an absorbing success Σ_{k≥0} γ^k r_last.
+        // What follows z_{t+m}: the bootstrap, or in an absorbing state Σ_{k≥0} γ^k r_last.
         let mut beyond = ((1.0 - terminated)? * next_value)?;
-        if self.cfg.success_absorbing {
-            let success = (terminated * r_last.gt(0.0)?.to_dtype(r_last.dtype())?)?;
-            beyond = (beyond + (success * r_last)?.affine(1.0 / (1.0 - self.cfg.gamma), 0.0)?)?;
+        for (on, sign) in [(self.cfg.success_absorbing, 1.0), (self.cfg.exit_absorbing, -1.0)] {
+            if on {
+                let kept = (terminated * r_last.affine(sign, 0.0)?.gt(0.0)?.to_dtype(r_last.dtype())?)?;
+                beyond = (beyond + (kept * r_last)?.affine(1.0 / (1.0 - self.cfg.gamma), 0.0)?)?;
+            }
         }
         let mut target = match discount {
             None => (ret + (beyond * self.cfg.gamma)?)?,

@@ -241,6 +241,7 @@ fn ddpg_config(cfg: &RunConfig, state: usize, m: usize) -> DdpgConfig {
         twin_critic: cfg.twin_critic,
         bc_weight: cfg.bc_weight,
         success_absorbing: cfg.success_absorbing,
+        exit_absorbing: cfg.exit_absorbing,
         ..DdpgConfig::paper(state, m, cfg.critic)
     }
 }

@@ -110,6 +110,12 @@ pub struct RunConfig {
     /// Exits (r < 0) keep their target. --target-clip still applies.
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub success_absorbing: bool,
+    /// The same for a terminal transition with a negative reward (a workspace exit): its target
+    /// is r / (1 − γ), so that beside an absorbing success an exit weighs what the reward makes
+    /// it, −1 per step against 0.9 (not in the paper). Needs a --target-clip low enough to keep
+    /// it, e.g. -20,20 at γ 0.95.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub exit_absorbing: bool,
     /// The fraction of every training batch drawn from the demonstrations in the buffer (the rest
     /// from the whole buffer, demonstrations included), while the ring has not wrapped (not in
     /// the paper, which only puts them in; DDPG from demonstrations keeps them in every batch,
