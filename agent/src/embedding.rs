@@ -36,11 +36,21 @@ pub struct EmbeddingConfig {
     pub eps: f64,
     /// Adam learning rate (1e-3; docs/DESIGN.md §8).
     pub lr: f64,
+    /// Weight λ of the latent-prediction term (not in the paper; 0, the default, leaves it out):
+    /// a small network P predicts E(I_{t+1}) from E(I_t) and a_t, and its error
+    /// ‖P(E(I_t), a_t) − E(I_{t+1})‖ trains E as well, so that latents move with the action in a
+    /// way a dynamics model can follow (the idea of E2C, Watter et al. 2015, and DeepMDP, Gelada
+    /// et al. 2019). The contrastive margin keeps E from collapsing to a constant.
+    #[serde(default)]
+    pub predict: f64,
+    /// Size of the normalised action P reads (the env's; 0 without the prediction term).
+    #[serde(default)]
+    pub actions: usize,
 }
 
 impl Default for EmbeddingConfig {
     fn default() -> Self {
-        Self { image: [64, 64], channels: 32, latent: 20, alpha: 0.5, eps: 1e-8, lr: 1e-3 }
+        Self { image: [64, 64], channels: 32, latent: 20, alpha: 0.5, eps: 1e-8, lr: 1e-3, predict: 0.0, actions: 0 }
     }
 }
 
@@ -64,7 +74,12 @@ pub struct TcnLoss {
     pub ae: f32,
     /// ‖E(I_t) − E(I_{t+1})‖ + max(α − ‖E(I_t) − E(I_r)‖, 0).
     pub contr: f32,
+    /// ‖P(E(I_t), a_t) − E(I_{t+1})‖ (unweighted; 0 without the prediction term).
+    pub pred: f32,
 }
+
+/// Hidden width of the prediction network P.
+const PREDICT_HIDDEN: usize = 64;
 
 /// The time-contrastive autoencoder.
 pub struct Tcn {
@@ -76,6 +91,8 @@ pub struct Tcn {
     dec_fc: Linear,
     /// Each transposed convolution's weight `[Ci, Co, 3, 3]` and bias.
     dec: Vec<(Tensor, Tensor)>,
+    /// P's two layers, with `cfg.predict > 0`.
+    pred: Option<(Linear, Linear)>,
     opt: Adam,
 }
 
@@ -98,8 +115,16 @@ impl Tcn {
         for (i, cout) in [c, c, 3].into_iter().enumerate() {
             dec.push(conv_params(&mut p, &format!("dec.deconv{i}"), [c, cout, 3, 3], c * 9, &mut r)?);
         }
+        let pred = match (cfg.predict > 0.0, cfg.actions) {
+            (false, _) => None,
+            (true, 0) => panic!("the prediction term needs the action size (EmbeddingConfig::actions)"),
+            (true, m) => Some((
+                linear(&mut p, "pred.fc0", cfg.latent + m, PREDICT_HIDDEN, None, &mut r)?,
+                linear(&mut p, "pred.fc1", PREDICT_HIDDEN, cfg.latent, None, &mut r)?,
+            )),
+        };
         let opt = Adam::new(p.vars(), AdamConfig::lr(cfg.lr));
-        Ok(Self { params: p, cfg, enc, enc_fc, dec_fc, dec, opt })
+        Ok(Self { params: p, cfg, enc, enc_fc, dec_fc, dec, pred, opt })
     }
 
     /// The configuration.
@@ -145,6 +170,12 @@ impl Tcn {
 
     /// The loss of Eqs. 1–2 over a batch of triples (I_t, I_{t+1}, I_r), each `[B, 3, H, W]`.
     pub fn loss(&self, it: &Tensor, it1: &Tensor, ir: &Tensor) -> Result<TcnLoss> {
+        self.loss_with(it, it1, ir, None)
+    }
+
+    /// [`Tcn::loss`] plus, with the prediction term and the actions `a_t` `[B, m]` given,
+    /// λ ‖P(E(I_t), a_t) − E(I_{t+1})‖, P's output a residual step put back on the sphere.
+    pub fn loss_with(&self, it: &Tensor, it1: &Tensor, ir: &Tensor, a: Option<&Tensor>) -> Result<TcnLoss> {
         let b = it.dim(0)?;
         let eps = self.cfg.eps;
         let zs = self.encode(&Tensor::cat(&[it, it1, ir], 0)?)?;
@@ -154,12 +185,27 @@ impl Tcn {
         let near = safe_norm(&(&zt - &zt1)?, eps)?;
         let far = (self.cfg.alpha - safe_norm(&(&zt - &zr)?, eps)?)?.relu()?;
         let contr = (near + far)?.mean_all()?;
-        Ok(TcnLoss { total: (&ae + &contr)?, ae: ae.to_scalar()?, contr: contr.to_scalar()? })
+        let mut total = (&ae + &contr)?;
+        let mut pred = 0.0;
+        if let (Some((fc0, fc1)), Some(a)) = (&self.pred, a) {
+            let step = fc1.forward(&fc0.forward(&Tensor::cat(&[&zt, a], 1)?)?.relu()?)?;
+            let guess = (&zt + step)?;
+            let guess = guess.broadcast_div(&safe_norm(&guess, eps)?)?;
+            let err = safe_norm(&(guess - &zt1)?, eps)?.mean_all()?;
+            pred = err.to_scalar()?;
+            total = (total + err.affine(self.cfg.predict, 0.0)?)?;
+        }
+        Ok(TcnLoss { total, ae: ae.to_scalar()?, contr: contr.to_scalar()?, pred })
     }
 
     /// One Adam step on Eqs. 1–2; returns the loss terms.
     pub fn update(&mut self, it: &Tensor, it1: &Tensor, ir: &Tensor) -> Result<TcnLoss> {
-        let loss = self.loss(it, it1, ir)?;
+        self.update_with(it, it1, ir, None)
+    }
+
+    /// One Adam step on [`Tcn::loss_with`].
+    pub fn update_with(&mut self, it: &Tensor, it1: &Tensor, ir: &Tensor, a: Option<&Tensor>) -> Result<TcnLoss> {
+        let loss = self.loss_with(it, it1, ir, a)?;
         self.opt.backward_step(&loss.total)?;
         Ok(loss)
     }
@@ -197,6 +243,9 @@ pub enum DemoError {
 /// Image sequences to train E and D on: each episode's frames in time order, `uint8` HWC.
 pub struct Demonstrations {
     episodes: Vec<Vec<Vec<u8>>>,
+    /// Per episode, the normalised action between each frame and the next (empty when loaded
+    /// without actions).
+    actions: Vec<Vec<Vec<f32>>>,
     h: usize,
     w: usize,
 }
@@ -208,7 +257,27 @@ impl Demonstrations {
         recs: &[crate::env::record::Recording],
         key: Option<&str>,
     ) -> std::result::Result<Self, DemoError> {
+        Self::load(recs, key, None)
+    }
+
+    /// [`Demonstrations::from_recordings`] with each step's action as well, normalised to
+    /// `[−1, 1]` with the env's action bounds `low`, `high` (for the prediction term).
+    pub fn from_recordings_with_actions(
+        recs: &[crate::env::record::Recording],
+        key: Option<&str>,
+        low: &[f64],
+        high: &[f64],
+    ) -> std::result::Result<Self, DemoError> {
+        Self::load(recs, key, Some(crate::action::ActionScale::new(low, high)))
+    }
+
+    fn load(
+        recs: &[crate::env::record::Recording],
+        key: Option<&str>,
+        scale: Option<crate::action::ActionScale>,
+    ) -> std::result::Result<Self, DemoError> {
         let mut episodes = Vec::new();
+        let mut actions = Vec::new();
         let mut size = None;
         for rec in recs {
             let a = rec.obs(key)?;
@@ -224,15 +293,28 @@ impl Demonstrations {
             if *size.get_or_insert((h, w)) != (h, w) {
                 return Err(DemoError::Content(format!("{}: frames of {h}×{w} among others", rec.path.display())));
             }
-            if t >= 2 {
-                episodes.push(a.data.chunks_exact(h * w * 3).map(<[u8]>::to_vec).collect());
+            if t < 2 {
+                continue;
+            }
+            episodes.push(a.data.chunks_exact(h * w * 3).map(<[u8]>::to_vec).collect());
+            if let Some(scale) = &scale {
+                let raw = rec.array("action")?.to_f64_vec();
+                let m = scale.len();
+                if raw.len() < (t - 1) * m {
+                    return Err(DemoError::Content(format!(
+                        "{}: {} action values for {t} frames of a {m}-dimensional action",
+                        rec.path.display(),
+                        raw.len()
+                    )));
+                }
+                actions.push(raw.chunks_exact(m).take(t - 1).map(|x| scale.normalise(x)).collect());
             }
         }
         let (h, w) = size.ok_or_else(|| DemoError::Content("no recordings given".into()))?;
         if episodes.is_empty() {
             return Err(DemoError::Content("no episode has two frames or more".into()));
         }
-        Ok(Self { episodes, h, w })
+        Ok(Self { episodes, actions, h, w })
     }
 
     /// Frame height and width.
@@ -248,16 +330,27 @@ impl Demonstrations {
     /// `n` triples (I_t, I_{t+1}, I_r): a random episode and step, its successor, and a frame of
     /// any episode drawn uniformly.
     pub fn triples(&self, n: usize, r: &mut impl rand::Rng) -> [Vec<&[u8]>; 3] {
+        self.triples_with_actions(n, r).0
+    }
+
+    /// [`Demonstrations::triples`] (the same draws) and the action a_t of each, flattened
+    /// `n × m` (empty when loaded without actions).
+    pub fn triples_with_actions(&self, n: usize, r: &mut impl rand::Rng) -> ([Vec<&[u8]>; 3], Vec<f32>) {
         let mut out: [Vec<&[u8]>; 3] = Default::default();
+        let mut actions = Vec::new();
         for _ in 0..n {
-            let e = &self.episodes[r.random_range(0..self.episodes.len())];
+            let i = r.random_range(0..self.episodes.len());
+            let e = &self.episodes[i];
             let t = r.random_range(0..e.len() - 1);
             let other = &self.episodes[r.random_range(0..self.episodes.len())];
             out[0].push(&e[t]);
             out[1].push(&e[t + 1]);
             out[2].push(&other[r.random_range(0..other.len())]);
+            if let Some(a) = self.actions.get(i) {
+                actions.extend_from_slice(&a[t]);
+            }
         }
-        out
+        (out, actions)
     }
 }
 
@@ -275,10 +368,14 @@ pub fn train(
     let mut r = rng(seed);
     let mut last = None;
     for k in 0..updates {
-        let [it, it1, ir] = demos.triples(batch, &mut r);
+        let ([it, it1, ir], a) = demos.triples_with_actions(batch, &mut r);
         let dev = tcn.params().device().clone();
-        let loss =
-            tcn.update(&preprocess(&it, h, w, &dev)?, &preprocess(&it1, h, w, &dev)?, &preprocess(&ir, h, w, &dev)?)?;
+        let a = match a.is_empty() {
+            true => None,
+            false => Some(Tensor::from_vec(a, (batch, tcn.config().actions), &dev)?),
+        };
+        let (it, it1, ir) = (preprocess(&it, h, w, &dev)?, preprocess(&it1, h, w, &dev)?, preprocess(&ir, h, w, &dev)?);
+        let loss = tcn.update_with(&it, &it1, &ir, a.as_ref())?;
         progress(k, &loss);
         last = Some(loss);
     }

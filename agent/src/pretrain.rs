@@ -126,6 +126,9 @@ pub struct Losses {
     pub tcn_ae: Option<f32>,
     /// The contrastive term of Eq. 2.
     pub tcn_contr: Option<f32>,
+    /// The embedding's latent-prediction term, unweighted (`None` without it).
+    #[serde(default)]
+    pub tcn_pred: Option<f32>,
     /// Eq. 5.
     pub psi: Option<f32>,
     /// [`multistep_error`] of Ψ on the demonstrations, k = 1..K.
@@ -266,21 +269,30 @@ pub fn pretrain(
         return Err(PretrainError::Config("a state stacks at least one latent".into()));
     }
     spec_of(recs)?; // before the long part: one env's recordings only
-    let demos = Demonstrations::from_recordings(recs, cfg.image_key.as_deref())?;
     let mut cfg = cfg.clone();
+    let demos = match cfg.embedding.predict > 0.0 {
+        false => Demonstrations::from_recordings(recs, cfg.image_key.as_deref())?,
+        true => {
+            cfg.embedding.actions = action_low.len();
+            Demonstrations::from_recordings_with_actions(recs, cfg.image_key.as_deref(), action_low, action_high)?
+        }
+    };
     cfg.embedding.image = demos.size();
     let mut tcn = Tcn::new(cfg.embedding.clone(), cfg.seed, &Device::Cpu)?;
-    let (mut ae, mut contr) = (Vec::with_capacity(cfg.tcn_updates), Vec::with_capacity(cfg.tcn_updates));
+    let (mut ae, mut contr, mut pred) = (Vec::new(), Vec::new(), Vec::new());
+    let lambda = cfg.embedding.predict as f32;
     embedding::train(&mut tcn, &demos, cfg.tcn_updates, cfg.tcn_batch, cfg.seed + 1, |k, l| {
         ae.push(l.ae);
         contr.push(l.contr);
-        progress(Stage::Tcn, k, l.ae + l.contr);
+        pred.push(l.pred);
+        progress(Stage::Tcn, k, l.ae + l.contr + lambda * l.pred);
     })?;
     drop(demos);
 
     let (ae, contr) = (tail_mean(&ae), tail_mean(&contr));
+    let pred = tail_mean(&pred).filter(|_| lambda > 0.0);
     pretrain_psi(tcn, recs, &cfg, action_low, action_high, |k, l| progress(Stage::Psi, k, l)).map(|mut p| {
-        (p.losses.tcn_ae, p.losses.tcn_contr) = (ae, contr);
+        (p.losses.tcn_ae, p.losses.tcn_contr, p.losses.tcn_pred) = (ae, contr, pred);
         p
     })
 }
@@ -315,6 +327,7 @@ pub fn pretrain_psi(
     let losses = Losses {
         tcn_ae: None,
         tcn_contr: None,
+        tcn_pred: None,
         psi: psi_loss,
         psi_multistep: multistep_error(&psi, &trajectories, cfg.horizon)?,
         still_multistep: still_error(&trajectories, latent, cfg.horizon),

@@ -184,6 +184,60 @@ fn the_embedding_loss_matches_the_numpy_reference() {
     }
 }
 
+/// The prediction term on the reference's images, computed again here from E's latents and P's
+/// weights in f64: h = relu(W0 [z_t; a_t] + b0), g = z_t + W1 h + b1, ĝ = g / ‖g‖_ε,
+/// pred = mean ‖ĝ − z_{t+1}‖_ε; the total adds λ · pred to the reference's two terms, which stay
+/// what they were.
+#[test]
+fn the_prediction_term_adds_its_weighted_error_to_the_embedding_loss() {
+    let cfg = EmbeddingConfig {
+        image: [8, 8],
+        channels: 2,
+        latent: 3,
+        predict: 0.5,
+        actions: 2,
+        ..EmbeddingConfig::default()
+    };
+    let tcn = Tcn::new(cfg, 0, &CPU).unwrap();
+    fill(tcn.params(), 0.0, 0.1);
+    let img = |k: usize| {
+        let v: Vec<f32> = (0..2 * 3 * 64).map(|j| ((j * 7 + k * 3) % 13) as f32 / 12.0).collect();
+        Tensor::from_vec(v, (2, 3, 8, 8), &CPU).unwrap()
+    };
+    let (it, it1, ir) = (img(0), img(1), img(5));
+    let a = Tensor::from_vec(vec![0.3f32, -0.8, -0.1, 0.6], (2, 2), &CPU).unwrap();
+    let plain = tcn.loss(&it, &it1, &ir).unwrap();
+    let with = tcn.loss_with(&it, &it1, &ir, Some(&a)).unwrap();
+    assert_eq!((plain.ae, plain.contr, plain.pred), (with.ae, with.contr, 0.0));
+    let get = |n: &str| tcn.params().get(n).unwrap().as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let (w0, b0, w1, b1) = (get("pred.fc0.weight"), get("pred.fc0.bias"), get("pred.fc1.weight"), get("pred.fc1.bias"));
+    let zt = tcn.encode(&it).unwrap().to_vec2::<f32>().unwrap();
+    let zt1 = tcn.encode(&it1).unwrap().to_vec2::<f32>().unwrap();
+    let acts = [[0.3, -0.8], [-0.1, 0.6]];
+    let mut want = 0.0;
+    for b in 0..2 {
+        let x: Vec<f64> = zt[b].iter().map(|&v| v as f64).chain(acts[b]).collect();
+        let h: Vec<f64> = (0..64)
+            .map(|o| (b0[o] as f64 + (0..5).map(|i| w0[o * 5 + i] as f64 * x[i]).sum::<f64>()).max(0.0))
+            .collect();
+        let g: Vec<f64> =
+            (0..3).map(|o| x[o] + b1[o] as f64 + (0..64).map(|i| w1[o * 64 + i] as f64 * h[i]).sum::<f64>()).collect();
+        let norm = (g.iter().map(|v| v * v).sum::<f64>() + 1e-8).sqrt();
+        let d2: f64 = (0..3).map(|o| (g[o] / norm - zt1[b][o] as f64).powi(2)).sum();
+        want += (d2 + 1e-8).sqrt() / 2.0;
+    }
+    close(with.pred as f64, want, 1e-5);
+    assert!(want > 0.05, "the check needs a prediction that misses: {want}");
+    let total = scalar(with.total.clone());
+    close(total, (plain.ae + plain.contr) as f64 + 0.5 * want, 1e-4);
+    // P's error reaches E: the encoder's first weights get a different gradient with it.
+    let first = tcn.params().get("enc.conv0.weight").unwrap().clone();
+    let g0 = plain.total.backward().unwrap().get(first.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>();
+    let g1 = with.total.backward().unwrap().get(first.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>();
+    let moved = g0.unwrap().iter().zip(g1.unwrap()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(moved > 1e-6, "the prediction term must train E: largest change {moved}");
+}
+
 /// Central finite differences of `f` w.r.t. a few elements of every actor parameter, against
 /// candle's backward pass.
 fn check_actor_gradient(ddpg: &Ddpg, loss: &dyn Fn() -> Tensor) {

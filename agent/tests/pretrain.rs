@@ -395,3 +395,50 @@ fn psi_alone_on_a_reused_embedding_keeps_it_and_scores_held_out_episodes() {
         p.losses.holdout_still
     );
 }
+
+/// With the prediction term, each triple's action is the recorded a_t between its two frames,
+/// normalised with the box; pretraining records the action size and the term's error, and the
+/// saved embedding (its P included) loads back to the same latents, bit for bit.
+#[test]
+fn the_prediction_term_reads_each_steps_action_and_survives_save_and_load() {
+    let f = fixture();
+    let demos =
+        agent::embedding::Demonstrations::from_recordings_with_actions(&f.recs, Some("image"), &LOW, &HIGH).unwrap();
+    let mut r = ChaCha8Rng::seed_from_u64(5);
+    let plain = agent::embedding::Demonstrations::from_recordings(&f.recs, Some("image")).unwrap();
+    let ([it, it1, _], a) = demos.triples_with_actions(40, &mut r);
+    let same = plain.triples(40, &mut ChaCha8Rng::seed_from_u64(5));
+    assert_eq!((&same[0], &same[1]), (&it, &it1), "the same draws as without actions");
+    assert_eq!(a.len(), 40 * 2);
+    let frame = SIDE * SIDE * 3;
+    for k in 0..40 {
+        let found = f.truths.iter().any(|t| {
+            (0..STEPS).any(|s| {
+                let norm = [t.actions[s][0] as f64 / 2.0, (t.actions[s][1] as f64 - 0.5) / 0.5];
+                t.frames[s * frame..(s + 1) * frame] == *it[k]
+                    && t.frames[(s + 1) * frame..(s + 2) * frame] == *it1[k]
+                    && (0..2).all(|d| (norm[d] - a[2 * k + d] as f64).abs() < 1e-6)
+            })
+        });
+        assert!(found, "triple {k}: no step of the recordings has these frames and action {:?}", &a[2 * k..2 * k + 2]);
+    }
+    let cfg = PretrainConfig {
+        embedding: EmbeddingConfig { predict: 1.0, ..config().embedding },
+        tcn_updates: 30,
+        psi_updates: 20,
+        ..config()
+    };
+    let pre = pretrain::pretrain(&f.recs, &cfg, &LOW, &HIGH, |_, _, loss| assert!(loss.is_finite())).unwrap();
+    assert_eq!((pre.cfg.embedding.actions, pre.cfg.embedding.predict), (2, 1.0));
+    let pred = pre.losses.tcn_pred.expect("the term's error is recorded");
+    assert!(pred.is_finite() && pred > 0.0, "{pred}");
+    assert!(f.pre.losses.tcn_pred.is_none(), "and not without the term");
+    let dir = temp_dir("predict");
+    pre.save(&dir).unwrap();
+    let back = Pretrained::load(&dir).unwrap();
+    assert_eq!(back.tcn.config(), pre.tcn.config());
+    let frames: Vec<&[u8]> = f.truths[1].frames.chunks_exact(frame).collect();
+    let bits = |v: Vec<Vec<f32>>| -> Vec<u32> { v.into_iter().flatten().map(f32::to_bits).collect() };
+    assert_eq!(bits(back.tcn.embed(&frames).unwrap()), bits(pre.tcn.embed(&frames).unwrap()));
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -57,6 +57,11 @@ pub struct PretrainArgs {
     /// Contrastive margin α of Eq. 2 (on the unit sphere).
     #[arg(long, default_value_t = paper().embedding.alpha)]
     pub alpha: f64,
+    /// Weight λ of a latent-prediction term in the embedding's loss (not in the paper; 0: off):
+    /// a small network predicts E(I_{t+1}) from E(I_t) and the action, and its error trains E
+    /// too, so that latents move predictably with the action (docs/LEARNER.md).
+    #[arg(long, default_value_t = paper().embedding.predict, value_name = "LAMBDA")]
+    pub predict: f64,
     /// Seed of initialisation and sampling.
     #[arg(long, default_value_t = paper().seed)]
     pub seed: u64,
@@ -88,6 +93,10 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), CliError> {
     (cfg.tcn_updates, cfg.tcn_batch, cfg.psi_updates, cfg.psi_batch) =
         (a.tcn_updates, a.tcn_batch, a.psi_updates, a.psi_batch);
     cfg.embedding.alpha = a.alpha;
+    if !(a.predict >= 0.0 && a.predict.is_finite()) {
+        return Err(CliError::Command(format!("--predict is a weight ≥ 0, not {}", a.predict)));
+    }
+    cfg.embedding.predict = a.predict;
     cfg.seed = a.seed;
     (cfg.psi_residual, cfg.psi_sphere, cfg.psi_weight_decay) = (a.psi_residual, a.psi_sphere, a.psi_weight_decay);
     let reused = match &a.tcn_from {
@@ -132,6 +141,9 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), CliError> {
         l.tcn_contr.unwrap_or(f32::NAN),
         l.psi.unwrap_or(f32::NAN)
     );
+    if let Some(pred) = l.tcn_pred {
+        println!("embedding's latent prediction error {pred:.4} (weighted by --predict {})", a.predict);
+    }
     println!("Ψ k-step latent error, k = 1..{}: {}", l.psi_multistep.len(), fmt(&l.psi_multistep));
     println!("   predicting no change instead:   {}", fmt(&l.still_multistep));
     if let Some(dir) = &a.holdout {
