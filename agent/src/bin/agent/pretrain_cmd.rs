@@ -144,6 +144,15 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), CliError> {
     if let Some(pred) = l.tcn_pred {
         println!("embedding's latent prediction error {pred:.4} (weighted by --predict {})", a.predict);
     }
+    // A contrastive term at its margin means random frames sit together: every latent is one point.
+    if l.tcn_contr.is_some_and(|c| c as f64 > 0.95 * p.cfg.embedding.alpha) {
+        eprintln!(
+            "warning: the embedding collapsed (contrastive term {:.3} against its margin {}): frames \
+             no longer differ in latent space; lower --predict or raise --alpha, and pretrain again",
+            l.tcn_contr.unwrap_or(f32::NAN),
+            p.cfg.embedding.alpha
+        );
+    }
     println!("Ψ k-step latent error, k = 1..{}: {}", l.psi_multistep.len(), fmt(&l.psi_multistep));
     println!("   predicting no change instead:   {}", fmt(&l.still_multistep));
     if let Some(dir) = &a.holdout {
