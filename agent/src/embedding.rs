@@ -117,7 +117,10 @@ impl Tcn {
         }
         let pred = match (cfg.predict > 0.0, cfg.actions) {
             (false, _) => None,
-            (true, 0) => panic!("the prediction term needs the action size (EmbeddingConfig::actions)"),
+            (true, 0) => {
+                let why = "the prediction term needs the action size: set EmbeddingConfig::actions";
+                return Err(candle_core::Error::Msg(why.into()));
+            }
             (true, m) => Some((
                 linear(&mut p, "pred.fc0", cfg.latent + m, PREDICT_HIDDEN, None, &mut r)?,
                 linear(&mut p, "pred.fc1", PREDICT_HIDDEN, cfg.latent, None, &mut r)?,
