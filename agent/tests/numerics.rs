@@ -5,83 +5,14 @@
 //! each network's parameters, taken in name order (p = 0, 1, …) and flattened C-order (j), with
 //! `0.5 sin(1.7 j + 0.3 p + phase)` (+ 0.1 for the embedding, so its ReLUs are not all dead).
 
-use std::collections::HashMap;
-
 use agent::ddpg::{Batch, CriticKind, Ddpg, DdpgConfig};
-use agent::dynamics::{Dynamics, DynamicsConfig};
+use agent::dynamics::Dynamics;
 use agent::embedding::{EmbeddingConfig, Tcn};
 use agent::nn::Params;
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 
-const CPU: Device = Device::Cpu;
-
-fn fill(params: &Params, phase: f64, offset: f64) {
-    let tensors: HashMap<String, Tensor> = params
-        .names()
-        .enumerate()
-        .map(|(p, name)| {
-            let dims = params.get(name).unwrap().dims().to_vec();
-            let n: usize = dims.iter().product();
-            let v: Vec<f32> =
-                (0..n).map(|j| (0.5 * (1.7 * j as f64 + 0.3 * p as f64 + phase).sin() + offset) as f32).collect();
-            (name.to_owned(), Tensor::from_vec(v, dims, &CPU).unwrap())
-        })
-        .collect();
-    params.load_from(&tensors, "").unwrap();
-}
-
-fn t2(rows: &[[f32; 2]]) -> Tensor {
-    Tensor::from_vec(rows.concat(), (rows.len(), 2), &CPU).unwrap()
-}
-
-fn t1(rows: &[f32]) -> Tensor {
-    Tensor::from_vec(rows.to_vec(), (rows.len(), 1), &CPU).unwrap()
-}
-
-fn batch() -> Batch {
-    Batch {
-        z: t2(&[[0.3, -0.2], [0.1, 0.4]]),
-        a: t1(&[0.5, -0.7]),
-        r: t1(&[1.0, -0.5]),
-        z_next: t2(&[[0.2, 0.1], [-0.3, 0.6]]),
-        terminated: t1(&[0.0, 1.0]),
-        n_step: None,
-    }
-}
-
-fn small(critic: CriticKind) -> (Ddpg, Dynamics) {
-    small_with(critic, false)
-}
-
-fn small_with(critic: CriticKind, anchor_v: bool) -> (Ddpg, Dynamics) {
-    small_of(DdpgConfig { anchor_v, ..DdpgConfig::paper(2, 1, critic) })
-}
-
-/// The small nets with `cfg`'s options, the sizes and γ 0.9 of [`small`], filled as it fills them.
-fn small_of(cfg: DdpgConfig) -> (Ddpg, Dynamics) {
-    let cfg = DdpgConfig { hidden: vec![3, 2], gamma: 0.9, ..cfg };
-    let ddpg = Ddpg::new(cfg, 0, &CPU).unwrap();
-    let psi = Dynamics::new(DynamicsConfig { hidden: vec![3], ..DynamicsConfig::paper(2, 1, 1) }, 0, &CPU).unwrap();
-    for (phase, params) in [
-        (0.0, &ddpg.actor.params),
-        (1.0, &ddpg.actor_target.params),
-        (2.0, &ddpg.critic.params),
-        (3.0, &ddpg.critic_target.params),
-        (4.0, &ddpg.reward.params),
-        (5.0, psi.params()),
-    ] {
-        fill(params, phase, 0.0);
-    }
-    (ddpg, psi)
-}
-
-fn scalar(t: Tensor) -> f64 {
-    t.to_scalar::<f32>().unwrap() as f64
-}
-
-fn close(got: f64, want: f64, tol: f64) {
-    assert!((got - want).abs() <= tol * want.abs().max(1.0), "got {got}, want {want}");
-}
+mod common;
+use common::*;
 
 // The reference (numpy), for the DDPG and Ψ losses:
 //
@@ -526,92 +457,5 @@ fn the_n_step_target_sums_the_returns_and_discounts_the_bootstrap_by_gamma_to_th
         let p = pred.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         let want = ((p[0] - y[0]).powi(2) + (p[1] - y[1]).powi(2)) as f64 / 2.0;
         close(loss, want, 1e-6);
-    }
-}
-
-/// With `success_absorbing` a terminal success (r > 0) is worth r / (1 − γ), by hand 0.8 / 0.1
-/// = 8 at γ 0.9; an exit (r < 0) and a non-terminal transition keep the plain target; n-step
-/// adds γ^m r_last / (1 − γ) to the return. For Q and V.
-#[test]
-fn an_absorbing_success_is_worth_its_reward_for_ever_and_an_exit_is_not() {
-    for critic in [CriticKind::Q, CriticKind::V] {
-        let (plain, psi) = small(critic);
-        let psi = (critic == CriticKind::V).then_some(&psi);
-        let absorbing = small_of(DdpgConfig { success_absorbing: true, ..DdpgConfig::paper(2, 1, critic) }).0;
-        let vec =
-            |d: &Ddpg, b: &Batch| d.bellman_target(b, psi).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        // Rows: a success, an exit, a success that did not end the episode.
-        let b = Batch {
-            z: t2(&[[0.3, -0.2], [0.1, 0.4], [0.0, 0.2]]),
-            a: t1(&[0.5, -0.7, 0.1]),
-            r: t1(&[0.8, -1.0, 0.6]),
-            z_next: t2(&[[0.2, 0.1], [-0.3, 0.6], [0.5, -0.1]]),
-            terminated: t1(&[1.0, 1.0, 0.0]),
-            n_step: None,
-        };
-        let (y0, y1) = (vec(&plain, &b), vec(&absorbing, &b));
-        close(y0[0] as f64, 0.8, 1e-7);
-        close(y1[0] as f64, 8.0, 1e-5);
-        close(y1[1] as f64, -1.0, 1e-7);
-        close(y1[2] as f64, y0[2] as f64, 1e-7);
-        assert!((y0[2] - 0.6).abs() > 1e-4, "{critic:?}: the bootstrap of the open row matters");
-        let n_step = agent::ddpg::NStep {
-            ret: t1(&[0.7, -0.2, 0.5]),
-            z_boot: b.z_next.clone(),
-            discount: t1(&[0.81, 0.729, 0.9]),
-            terminated: t1(&[1.0, 1.0, 0.0]),
-            r_last: t1(&[0.5, -1.0, 0.6]),
-        };
-        let b = Batch { n_step: Some(n_step), ..b };
-        let (y0, y1) = (vec(&plain, &b), vec(&absorbing, &b));
-        close(y1[0] as f64, 0.7 + 0.81 * 0.5 / 0.1, 1e-5);
-        close(y1[1] as f64, -0.2, 1e-7);
-        close(y1[2] as f64, y0[2] as f64, 1e-7);
-        // The clip still bounds it.
-        let cfg = DdpgConfig { target_clip: Some((-1.0, 3.0)), ..absorbing.config().clone() };
-        let clipped = small_of(cfg).0;
-        close(vec(&clipped, &b)[0] as f64, 3.0, 1e-7);
-    }
-}
-
-/// With `exit_absorbing` a terminal exit (r < 0) is worth r / (1 − γ), by hand −1 / 0.1 = −10 at
-/// γ 0.9, and with n-step returns −0.2 + 0.729 · (−1) / 0.1 = −7.49; a terminal success keeps
-/// its plain target unless `success_absorbing` is on as well. For Q and V.
-#[test]
-fn an_absorbing_exit_is_worth_its_penalty_for_ever() {
-    for critic in [CriticKind::Q, CriticKind::V] {
-        let psi = small(critic).1;
-        let psi = (critic == CriticKind::V).then_some(&psi);
-        let exit = small_of(DdpgConfig { exit_absorbing: true, ..DdpgConfig::paper(2, 1, critic) }).0;
-        let both = small_of(DdpgConfig { success_absorbing: true, ..exit.config().clone() }).0;
-        let vec =
-            |d: &Ddpg, b: &Batch| d.bellman_target(b, psi).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        // Rows: a success, an exit, an open transition with a negative reward.
-        let b = Batch {
-            z: t2(&[[0.3, -0.2], [0.1, 0.4], [0.0, 0.2]]),
-            a: t1(&[0.5, -0.7, 0.1]),
-            r: t1(&[0.8, -1.0, -0.5]),
-            z_next: t2(&[[0.2, 0.1], [-0.3, 0.6], [0.5, -0.1]]),
-            terminated: t1(&[1.0, 1.0, 0.0]),
-            n_step: None,
-        };
-        let (plain, y) = (vec(&small(critic).0, &b), vec(&exit, &b));
-        close(y[0] as f64, 0.8, 1e-7);
-        close(y[1] as f64, -10.0, 1e-5);
-        close(y[2] as f64, plain[2] as f64, 1e-7);
-        let y = vec(&both, &b);
-        close(y[0] as f64, 8.0, 1e-5);
-        close(y[1] as f64, -10.0, 1e-5);
-        let n_step = agent::ddpg::NStep {
-            ret: t1(&[0.7, -0.2, 0.5]),
-            z_boot: b.z_next.clone(),
-            discount: t1(&[0.81, 0.729, 0.9]),
-            terminated: t1(&[1.0, 1.0, 0.0]),
-            r_last: t1(&[0.5, -1.0, -0.5]),
-        };
-        let b = Batch { n_step: Some(n_step), ..b };
-        let y = vec(&exit, &b);
-        close(y[0] as f64, 0.7, 1e-7);
-        close(y[1] as f64, -0.2 - 7.29, 1e-5);
     }
 }
