@@ -118,6 +118,9 @@ pub struct DdpgConfig {
     /// A terminal transition with r < 0 bootstraps from an absorbing state that keeps paying r.
     #[serde(default)]
     pub exit_absorbing: bool,
+    /// Layer normalisation of the critics' hidden layers ([`crate::nn::layer_norm`]).
+    #[serde(default)]
+    pub critic_layer_norm: bool,
 }
 
 /// The smallest standard deviation a state entry is divided by.
@@ -147,6 +150,7 @@ impl DdpgConfig {
             bc_weight: 0.0,
             success_absorbing: false,
             exit_absorbing: false,
+            critic_layer_norm: false,
         }
     }
 }
@@ -197,6 +201,10 @@ impl Net {
         let mut params = Params::new(device);
         let mlp = Mlp::new(&mut params, name, sizes, Some(final_bound), &mut rng(seed))?;
         Ok(Self { params, mlp })
+    }
+
+    fn with_layer_norm(self, on: bool) -> Self {
+        Self { mlp: self.mlp.with_layer_norm(on), ..self }
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -265,14 +273,15 @@ impl Ddpg {
         let fb = cfg.final_bound;
         let actor = Net::new("actor", &actor_sizes, fb, seed, device)?;
         let actor_target = Net::new("actor", &actor_sizes, fb, seed, device)?;
-        let critic = Net::new("critic", &critic_sizes, fb, seed + 1, device)?;
-        let critic_target = Net::new("critic", &critic_sizes, fb, seed + 1, device)?;
+        let ln = cfg.critic_layer_norm;
+        let critic_net = |seed| {
+            Ok::<_, candle_core::Error>(Net::new("critic", &critic_sizes, fb, seed, device)?.with_layer_norm(ln))
+        };
+        let critic = critic_net(seed + 1)?;
+        let critic_target = critic_net(seed + 1)?;
         let reward = Net::new("reward", &reward_sizes, fb, seed + 2, device)?;
         let critic2 = match cfg.twin_critic {
-            true => Some((
-                Net::new("critic", &critic_sizes, fb, seed + 3, device)?,
-                Net::new("critic", &critic_sizes, fb, seed + 3, device)?,
-            )),
+            true => Some((critic_net(seed + 3)?, critic_net(seed + 3)?)),
             false => None,
         };
         let mut state_norm = Params::new(device);

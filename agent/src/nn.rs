@@ -122,10 +122,26 @@ pub fn linear(
     Ok(Linear::new(w, Some(b)))
 }
 
-/// A ReLU MLP with a linear last layer.
+/// A ReLU MLP with a linear last layer, optionally with layer normalisation (Ba et al. 2016)
+/// of every hidden pre-activation.
 #[derive(Clone)]
 pub struct Mlp {
     layers: Vec<Linear>,
+    layer_norm: bool,
+}
+
+/// ε of [`layer_norm`] (PyTorch's and flax's default).
+pub const LAYER_NORM_EPS: f64 = 1e-5;
+
+/// `(x − mean) / sqrt(var + ε)` along the last dimension, with the biased variance and no
+/// learned scale or shift: a hidden layer's pre-activations kept at unit scale whatever the
+/// weights do, which is what stops a critic's values from running away under many updates
+/// (Ball et al. 2023, RLPD; Nauman et al. 2024).
+pub fn layer_norm(x: &Tensor) -> Result<Tensor> {
+    let d = x.rank() - 1;
+    let centred = x.broadcast_sub(&x.mean_keepdim(d)?)?;
+    let var = centred.sqr()?.mean_keepdim(d)?;
+    centred.broadcast_div(&(var + LAYER_NORM_EPS)?.sqrt()?)
 }
 
 impl Mlp {
@@ -145,7 +161,24 @@ impl Mlp {
                 linear(p, &format!("{name}.{i}"), sizes[i], sizes[i + 1], bound, rng)
             })
             .collect::<Result<_>>()?;
-        Ok(Self { layers })
+        Ok(Self { layers, layer_norm: false })
+    }
+
+    /// The same network with [`layer_norm`] before every hidden ReLU (or without it).
+    pub fn with_layer_norm(self, on: bool) -> Self {
+        Self { layer_norm: on, ..self }
+    }
+
+    /// Whether the hidden layers are normalised.
+    pub fn layer_norm(&self) -> bool {
+        self.layer_norm
+    }
+
+    fn hidden(&self, h: Tensor) -> Result<Tensor> {
+        match self.layer_norm {
+            true => layer_norm(&h)?.relu(),
+            false => h.relu(),
+        }
     }
 
     /// The layers, first to last.
@@ -163,7 +196,7 @@ impl Mlp {
             let frozen = Linear::new(layer.weight().detach(), layer.bias().map(Tensor::detach));
             h = frozen.forward(&h)?;
             if i + 1 < self.layers.len() {
-                h = h.relu()?;
+                h = self.hidden(h)?;
             }
         }
         Ok(h)
@@ -176,7 +209,7 @@ impl Module for Mlp {
         for (i, layer) in self.layers.iter().enumerate() {
             h = layer.forward(&h)?;
             if i + 1 < self.layers.len() {
-                h = h.relu()?;
+                h = self.hidden(h)?;
             }
         }
         Ok(h)

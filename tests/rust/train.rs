@@ -117,6 +117,27 @@ fn terminal_time_limits_and_n_step_returns_change_the_critic_and_a_radius_bounds
     std::fs::remove_dir_all(tmp).unwrap();
 }
 
+/// The critics' layer normalisation changes what the critic learns from the first episode on,
+/// and the planner, which cannot use its fast path then, still plans with it.
+#[test]
+fn a_layer_normalised_critic_trains_and_the_planner_plans_through_it() {
+    let server = Server::start("py_envs/Mock-v0", &unique_key("layernorm"), &[]);
+    let tmp = std::env::temp_dir().join(format!("rlenv-layernorm-{}", agent::env::random_hex(6)));
+    let run = |name: &str, flags: &[&str]| {
+        let out = tmp.join(name);
+        let mut cmd = train_cmd(&server, &out, &[&["--episodes", "2"], flags].concat());
+        assert!(cmd.status().unwrap().success(), "{name}");
+        rows_of(&out.join("metrics.csv"))
+    };
+    let (plain, normed) = (run("plain", &[]), run("normed", &["--critic-layer-norm", "true"]));
+    assert_eq!(plain[0].explore_return, normed[0].explore_return, "the same first episode");
+    assert_ne!(plain[0].eval_return, normed[0].eval_return);
+    let planned = run("planned", &["--critic-layer-norm", "true", "--explore", "trajopt"]);
+    assert_eq!(planned.len(), 2);
+    assert!(planned.iter().all(|r| r.mean_plan_deviation > 0.0), "{planned:?}");
+    std::fs::remove_dir_all(tmp).unwrap();
+}
+
 fn killed_and_resumed(flags: &[&str]) {
     // A TTL far longer than the test: only the dead agent's vanished liveliness token can free the
     // env for the resumed one in time.

@@ -177,6 +177,8 @@ fn explorer_of(
     let mut trajopt = TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
     trajopt.scp.radius = cfg.plan_radius;
     trajopt.scp.curvature = cfg.plan_curvature;
+    // The fast path's passes know plain ReLU layers only.
+    trajopt.fast = !cfg.critic_layer_norm;
     let explore = ExploreConfig {
         trajopt,
         sigma: cfg.sigma,
@@ -242,6 +244,7 @@ fn ddpg_config(cfg: &RunConfig, state: usize, m: usize) -> DdpgConfig {
         bc_weight: cfg.bc_weight,
         success_absorbing: cfg.success_absorbing,
         exit_absorbing: cfg.exit_absorbing,
+        critic_layer_norm: cfg.critic_layer_norm,
         ..DdpgConfig::paper(state, m, cfg.critic)
     }
 }
