@@ -3,6 +3,8 @@
 # Q critic) on cheetah's *state* while the env server records every episode (exploration and
 # evaluation alike), keep 50 representative complete episodes (evenly spaced ranks of return),
 # and pretrain the embedding (3 stacked latents) and Ψ on their pixels. Resumable: rerun to go on.
+# OU keeps dt 1, the default when the committed demonstrations were made: at today's default of
+# 0.01 the state learner explores too little and its best of 40 episodes returns 11, not 133.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
@@ -17,7 +19,7 @@ if [ ! -f "$OUT/state-ddpg/checkpoint/trainer.json" ] || ! grep -q "^$((EPISODES
   SERVER=$!
   trap 'kill $SERVER 2>/dev/null || true; wait $SERVER 2>/dev/null || true' EXIT
   $AGENT train --env rlenv/cheetah-state --connect "tcp/127.0.0.1:$PORT" --connect-timeout 60 \
-    --obs-key state --explore ou --critic q --episodes "$EPISODES" --iterations 1000 \
+    --obs-key state --explore ou --ou-dt 1 --critic q --episodes "$EPISODES" --iterations 1000 \
     --checkpoint-every 5 --out "$OUT/state-ddpg" --resume
   kill $SERVER; wait $SERVER 2>/dev/null || true
   trap - EXIT
