@@ -46,12 +46,23 @@ fn scale_last_layer(params: &Params, factor: f64) {
 /// Random networks: actor and critic 400-300, Ψ 400-400, latent 20, 6 actions.
 /// `head`: Ψ̄'s residual and sphere settings.
 fn paper_networks(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool)) -> (Ddpg, Dynamics) {
-    paper_networks_with(kind, stack, seed, head, false)
+    paper_networks_with(kind, stack, seed, head, (false, false))
 }
 
-/// [`paper_networks`], with `norm` a state standardisation of μ, σ drawn per entry.
-fn paper_networks_with(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool), norm: bool) -> (Ddpg, Dynamics) {
-    let cfg = DdpgConfig { state_norm: norm, ..DdpgConfig::paper(LATENT * stack, ACTIONS, kind) };
+/// [`paper_networks`], with `(norm, layer_norm)`: a state standardisation of μ, σ drawn per
+/// entry, and layer-normalised critics.
+fn paper_networks_with(
+    kind: CriticKind,
+    stack: usize,
+    seed: u64,
+    head: (bool, bool),
+    (norm, layer_norm): (bool, bool),
+) -> (Ddpg, Dynamics) {
+    let cfg = DdpgConfig {
+        state_norm: norm,
+        critic_layer_norm: layer_norm,
+        ..DdpgConfig::paper(LATENT * stack, ACTIONS, kind)
+    };
     let ddpg = Ddpg::new(cfg, seed, &CPU).unwrap();
     if norm {
         let mut r = rng(seed + 50);
@@ -86,12 +97,14 @@ fn max_abs(v: &[f32]) -> f32 {
 
 /// Fast against candle for every objective and horizon on one pair of networks.
 fn check_against_candle(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool)) {
-    check_against_candle_with(kind, stack, seed, head, false)
+    check_against_candle_with(kind, stack, seed, head, (false, false))
 }
 
-/// [`check_against_candle`], with a state standardisation when `norm`.
-fn check_against_candle_with(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool), norm: bool) {
-    let (ddpg, psi) = paper_networks_with(kind, stack, seed, head, norm);
+/// [`check_against_candle`], with a state standardisation and layer-normalised critics
+/// ([`paper_networks_with`]).
+fn check_against_candle_with(kind: CriticKind, stack: usize, seed: u64, head: (bool, bool), norms: (bool, bool)) {
+    let (ddpg, psi) = paper_networks_with(kind, stack, seed, head, norms);
+    let norm = norms;
     let mut r = rng(seed + 100);
     let mut case = 0;
     let (mut worst_value, mut worst_grad, mut worst_plan) = (0.0f64, 0.0f32, 0.0f32);
@@ -99,7 +112,7 @@ fn check_against_candle_with(kind: CriticKind, stack: usize, seed: u64, head: (b
         for h in HORIZONS {
             let problem = Problem { ddpg: &ddpg, psi: &psi, objective, weights: weights(case).values(h) };
             case += 1;
-            let label = format!("{kind:?} critic, stack {stack}, Ψ head {head:?}, norm {norm}, {objective:?}, H = {h}");
+            let label = format!("{kind:?} critic, stack {stack}, Ψ head {head:?}, (state norm, layer norm) {norm:?}, {objective:?}, H = {h}");
             let mut fast = FastProblem::<f32>::new(&problem).unwrap();
             let z0 = uniform(LATENT * stack, 1.0, &mut r);
 
@@ -163,8 +176,15 @@ fn residual_and_sphere_heads_match_candle() {
 /// A standardised state input, which the fast path folds into the first layers.
 #[test]
 fn a_standardised_state_input_matches_candle() {
-    check_against_candle_with(CriticKind::Q, 1, 40, (false, false), true);
-    check_against_candle_with(CriticKind::V, 3, 41, (true, false), true);
+    check_against_candle_with(CriticKind::Q, 1, 40, (false, false), (true, false));
+    check_against_candle_with(CriticKind::V, 3, 41, (true, false), (true, false));
+}
+
+/// Layer-normalised critics, whose normalisation the fast path computes and reverses itself.
+#[test]
+fn layer_normalised_critics_match_candle() {
+    check_against_candle_with(CriticKind::Q, 1, 42, (false, false), (false, true));
+    check_against_candle_with(CriticKind::V, 3, 43, (false, false), (true, true));
 }
 
 /// Calls share buffers, not state: a call in between changes nothing.
@@ -190,9 +210,14 @@ fn repeated_calls_are_independent() {
 fn gradient_matches_finite_differences_in_f64() {
     let (latent, stack, actions) = (3, 2, 2);
     let heads = [(false, false), (true, false), (true, true)];
-    for (kind, (residual, sphere)) in [CriticKind::Q, CriticKind::V].into_iter().flat_map(|k| heads.map(|h| (k, h))) {
-        let cfg =
-            DdpgConfig { hidden: vec![12, 9], final_bound: 0.5, ..DdpgConfig::paper(latent * stack, actions, kind) };
+    let kinds = [(CriticKind::Q, false), (CriticKind::V, false), (CriticKind::Q, true), (CriticKind::V, true)];
+    for ((kind, layer_norm), (residual, sphere)) in kinds.into_iter().flat_map(|k| heads.map(|h| (k, h))) {
+        let cfg = DdpgConfig {
+            hidden: vec![12, 9],
+            final_bound: 0.5,
+            critic_layer_norm: layer_norm,
+            ..DdpgConfig::paper(latent * stack, actions, kind)
+        };
         let ddpg = Ddpg::new(cfg, 7, &CPU).unwrap();
         let psi_cfg =
             DynamicsConfig { hidden: vec![12, 10], residual, sphere, ..DynamicsConfig::paper(latent, stack, actions) };

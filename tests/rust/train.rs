@@ -118,7 +118,7 @@ fn terminal_time_limits_and_n_step_returns_change_the_critic_and_a_radius_bounds
 }
 
 /// The critics' layer normalisation changes what the critic learns from the first episode on,
-/// and the planner, which cannot use its fast path then, still plans with it.
+/// and the planner plans through it.
 #[test]
 fn a_layer_normalised_critic_trains_and_the_planner_plans_through_it() {
     let server = Server::start("py_envs/Mock-v0", &unique_key("layernorm"), &[]);

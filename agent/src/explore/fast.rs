@@ -123,9 +123,6 @@ impl<T: Real> FastProblem<T> {
         (self.horizon, self.action, self.state, self.latent) =
             (problem.horizon(), problem.action_dim(), cfg.state(), cfg.latent);
         self.critic_kind = ddpg.config().critic;
-        if ddpg.critic.mlp().layer_norm() {
-            candle_core::bail!("the fast planner has no layer normalisation: plan with candle's networks (fast off)");
-        }
         self.actor.load(ddpg.actor.mlp())?;
         self.critic.load(ddpg.critic.mlp())?;
         let stats = ddpg.state_stats()?;

@@ -177,8 +177,6 @@ fn explorer_of(
     let mut trajopt = TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
     trajopt.scp.radius = cfg.plan_radius;
     trajopt.scp.curvature = cfg.plan_curvature;
-    // The fast path's passes know plain ReLU layers only.
-    trajopt.fast = !cfg.critic_layer_norm;
     let explore = ExploreConfig {
         trajopt,
         sigma: cfg.sigma,

@@ -118,8 +118,7 @@ pub struct RunConfig {
     pub exit_absorbing: bool,
     /// Layer normalisation, without learned scale or shift, before every hidden ReLU of the
     /// critics (not in the paper; RLPD, Ball et al. 2023, uses it against values that run away
-    /// when a critic trains many times on little data). The planner then runs on candle's
-    /// networks instead of its fast path.
+    /// when a critic trains many times on little data).
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub critic_layer_norm: bool,
     /// The fraction of every training batch drawn from the demonstrations in the buffer (the rest

@@ -2,7 +2,7 @@
 //! the small slice loops the layers are built from.
 
 use std::fmt::Debug;
-use std::ops::{Add, AddAssign, Mul, Range};
+use std::ops::{Add, AddAssign, Mul, Range, Sub};
 
 mod sealed {
     use pulp::Simd;
@@ -81,6 +81,7 @@ pub trait Real:
     + PartialOrd
     + Add<Output = Self>
     + Mul<Output = Self>
+    + Sub<Output = Self>
     + AddAssign
     + Send
     + Sync

@@ -218,18 +218,23 @@ impl<T: Real> Dense<T> {
     }
 }
 
-/// A ReLU MLP with a linear last layer, as [`Mlp`].
+/// A ReLU MLP with a linear last layer, as [`Mlp`], with its hidden pre-activations
+/// layer-normalised when the MLP's are.
 #[derive(Default)]
 pub(super) struct Net<T> {
     pub(super) layers: Vec<Dense<T>>,
+    pub(super) layer_norm: bool,
 }
 
 /// One network's buffers for a batch of rows: the inputs, every layer's pre-activation (the
-/// last one is the output), the objective's gradients with respect to each, and scratch.
+/// last one is the output; a normalised layer keeps its normalised values, and
+/// `1 / sqrt(var + ε)` per row in `inv_std`), the objective's gradients with respect to each,
+/// and scratch.
 #[derive(Default)]
 pub(super) struct Tape<T> {
     pub(super) input: Vec<T>,
     pub(super) pre: Vec<Vec<T>>,
+    pub(super) inv_std: Vec<Vec<T>>,
     pub(super) g_input: Vec<T>,
     pub(super) g_pre: Vec<Vec<T>>,
     pub(super) scratch: Scratch<T>,
@@ -251,6 +256,7 @@ impl<T: Real> Net<T> {
             candle_core::bail!("the fast planner needs networks with at least one layer");
         }
         self.layers.resize_with(n, Dense::default);
+        self.layer_norm = mlp.layer_norm();
         for (l, (dense, layer)) in self.layers.iter_mut().zip(mlp.layers()).enumerate() {
             dense.load(layer, if l + 1 == n { Layout::OutputMajor } else { Layout::InputMajor })?;
         }
@@ -278,6 +284,14 @@ impl<T: Real> Net<T> {
                 b.resize(capacity * layer.outputs, T::ZERO);
             }
         }
+        tape.inv_std.resize_with(self.layers.len(), Vec::new);
+        for s in &mut tape.inv_std {
+            s.resize(capacity, T::ZERO);
+        }
+    }
+
+    fn normalised(&self, l: usize) -> bool {
+        self.layer_norm && l + 1 < self.layers.len()
     }
 
     /// The forward pass of rows `r` (inputs in `tape.input`); outputs in the last `tape.pre`.
@@ -290,6 +304,12 @@ impl<T: Real> Net<T> {
                 Some(prev) => (rows(prev, layer.inputs, r), true),
             };
             layer.forward(simd, x, relu_in, rows_mut(&mut here[0], layer.outputs, r), &mut tape.scratch);
+            if self.normalised(l) {
+                let h = rows_mut(&mut here[0], layer.outputs, r);
+                for (h_r, s) in h.chunks_exact_mut(layer.outputs).zip(&mut tape.inv_std[l][r.clone()]) {
+                    *s = normalise(h_r);
+                }
+            }
         }
     }
 
@@ -299,6 +319,13 @@ impl<T: Real> Net<T> {
     pub(super) fn backward<S: Simd>(&self, simd: S, tape: &mut Tape<T>, r: &Range<usize>) {
         for (l, layer) in self.layers.iter().enumerate().rev() {
             let (g_before, g_here) = tape.g_pre.split_at_mut(l);
+            if self.normalised(l) {
+                let (y, g) = (rows(&tape.pre[l], layer.outputs, r), rows_mut(&mut g_here[0], layer.outputs, r));
+                let rows = y.chunks_exact(layer.outputs).zip(g.chunks_exact_mut(layer.outputs));
+                for ((y_r, g_r), &s) in rows.zip(&tape.inv_std[l][r.clone()]) {
+                    normalise_backward(y_r, g_r, s);
+                }
+            }
             let g_y = rows(&g_here[0], layer.outputs, r);
             let (x, relu_in, g_x) = match l {
                 0 => (&tape.input, false, &mut tape.g_input),
@@ -321,5 +348,28 @@ impl<T: Real> Net<T> {
     pub(super) fn g_output<'t>(&self, tape: &'t mut Tape<T>, j: usize) -> &'t mut [T] {
         let n = self.outputs();
         &mut tape.g_pre[self.layers.len() - 1][j * n..(j + 1) * n]
+    }
+}
+
+/// Layer normalisation of one row in place, as [`crate::nn::layer_norm`]: returns
+/// `1 / sqrt(var + ε)`.
+fn normalise<T: Real>(h: &mut [T]) -> T {
+    let inv_n = T::from_f64(1.0 / h.len() as f64);
+    let mean = h.iter().fold(T::ZERO, |a, &v| a + v) * inv_n;
+    let var = h.iter().fold(T::ZERO, |a, &v| a + (v - mean) * (v - mean)) * inv_n;
+    let inv_std = T::from_f64(1.0 / (var.to_f64() + crate::nn::LAYER_NORM_EPS).sqrt());
+    for v in h.iter_mut() {
+        *v = (*v - mean) * inv_std;
+    }
+    inv_std
+}
+
+/// ∂f/∂h from ∂f/∂y in place, for y = LN(h): `s (g − mean(g) − y mean(g y))`, s = 1 / sqrt(var + ε).
+fn normalise_backward<T: Real>(y: &[T], g: &mut [T], inv_std: T) {
+    let inv_n = T::from_f64(1.0 / y.len() as f64);
+    let mean_g = g.iter().fold(T::ZERO, |a, &v| a + v) * inv_n;
+    let mean_gy = g.iter().zip(y).fold(T::ZERO, |a, (&g, &y)| a + g * y) * inv_n;
+    for (g, &y) in g.iter_mut().zip(y) {
+        *g = inv_std * (*g - mean_g - y * mean_gy);
     }
 }
