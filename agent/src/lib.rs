@@ -25,6 +25,7 @@ pub mod optim;
 pub mod pretrain;
 pub mod progress;
 mod qp;
+mod qp_banded;
 pub mod replay;
 pub mod report;
 pub mod safety;

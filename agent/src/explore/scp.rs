@@ -23,6 +23,7 @@ use super::ascent::{Outcome, ValueGrad};
 use super::scp_model::{curvature, curvature_pattern, curvature_values, fill_jacobians, model_gain, pattern};
 use crate::action::ActionScale;
 use crate::qp::Qp;
+use crate::qp_banded::BandedQp;
 
 /// Forward kinematics of the constrained point and its Jacobian (3 rows of n, row-major).
 pub type Kinematics = dyn Fn(&[f64]) -> ([f64; 3], Vec<f64>) + Send + Sync;
@@ -129,6 +130,32 @@ pub struct ScpConfig {
     /// last accepted step (Barzilai–Borwein), so a step's length follows the objective rather
     /// than the trust region alone, and the predicted gain vanishes at a constrained optimum.
     pub curvature: bool,
+    /// The solver of each iteration's QP (both reach the same optimum; BENCHMARKS.md, planning
+    /// calls, compares their speed).
+    #[serde(default = "clarabel_before_banded")]
+    pub solver: QpSolver,
+}
+
+/// Which solver the constrained planner's QPs go to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum QpSolver {
+    /// Clarabel's general interior point, data updated in place.
+    Clarabel,
+    /// An interior point on the banded normal equations of the planner's QPs
+    /// (`crate::qp_banded`): the same optimum, several times cheaper per solve.
+    Banded,
+}
+
+/// The solver of a stored config without one: such planners used Clarabel.
+fn clarabel_before_banded() -> QpSolver {
+    QpSolver::Clarabel
+}
+
+/// One of the two solvers, kept across iterations.
+enum Solver {
+    Clarabel(Qp),
+    Banded(BandedQp),
 }
 
 impl Default for ScpConfig {
@@ -144,6 +171,7 @@ impl Default for ScpConfig {
             margin: 1e-6,
             radius: None,
             curvature: true,
+            solver: QpSolver::Banded,
         }
     }
 }
@@ -156,7 +184,7 @@ pub struct Scp {
     a_pattern: CscMatrix<f64>,
     /// The QP's curvature term (upper triangle): ‖Δa‖² in the joint-offset variables.
     p_pattern: CscMatrix<f64>,
-    qp: Qp,
+    qp: Solver,
     cfg: ScpConfig,
     /// LP solves of the last call.
     pub solves: usize,
@@ -180,7 +208,11 @@ impl Scp {
     pub fn new(n: usize, steps: usize, has_ee: bool, cfg: ScpConfig) -> Self {
         let a_pattern = pattern(n, steps, has_ee);
         let p_pattern = curvature_pattern(n, steps, has_ee);
-        Self { n, steps, has_ee, a_pattern, p_pattern, qp: Qp::new(Some(1e-6)), cfg, solves: 0 }
+        let qp = match cfg.solver {
+            QpSolver::Clarabel => Solver::Clarabel(Qp::new(Some(1e-6))),
+            QpSolver::Banded => Solver::Banded(BandedQp::new(1e-8)),
+        };
+        Self { n, steps, has_ee, a_pattern, p_pattern, qp, cfg, solves: 0 }
     }
 
     fn vars(&self) -> usize {
@@ -325,7 +357,11 @@ impl Scp {
         let mut values = self.a_pattern.nzval.clone();
         let b = self.rows(plan, limits, trust, inset, bounds, &mut values);
         let (a_pattern, p_pattern) = (&self.a_pattern, &self.p_pattern);
-        let x = self.qp.solve(&p_values, &q, &values, &b, || (p_pattern.clone(), a_pattern.clone()));
+        let patterns = || (p_pattern.clone(), a_pattern.clone());
+        let x = match &mut self.qp {
+            Solver::Clarabel(qp) => qp.solve(&p_values, &q, &values, &b, patterns),
+            Solver::Banded(qp) => qp.solve(&p_values, &q, &values, &b, patterns),
+        };
         self.solves += 1;
         Some(step_of(self.n, self.steps, x?, grad, limits, sigma))
     }

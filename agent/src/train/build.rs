@@ -177,6 +177,7 @@ fn explorer_of(
     let mut trajopt = TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
     trajopt.scp.radius = cfg.plan_radius;
     trajopt.scp.curvature = cfg.plan_curvature;
+    trajopt.scp.solver = cfg.plan_qp;
     let explore = ExploreConfig {
         trajopt,
         sigma: cfg.sigma,

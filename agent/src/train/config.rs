@@ -18,12 +18,14 @@ use std::path::PathBuf;
 use clap::{CommandFactory, FromArgMatches};
 
 use crate::ddpg::CriticKind;
+use crate::explore::scp::QpSolver;
 use crate::explore::{ExploreKind, Objective};
 
 /// Every setting of a training run (see the module's docs). A key missing from a stored
 /// `run.json` (a setting added since the run began) reads as its default, except `ou_dt`, which
-/// reads as 1.0, the value runs had before the flag and its 0.01 default, and `plan_curvature`,
-/// which reads as false (the planner runs had before it).
+/// reads as 1.0, the value runs had before the flag and its 0.01 default, `plan_curvature`,
+/// which reads as false (the planner runs had before it), and `plan_qp`, which reads as
+/// `clarabel`.
 #[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct RunConfig {
@@ -138,6 +140,12 @@ pub struct RunConfig {
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     #[serde(default = "linear_before_curvature")]
     pub plan_curvature: bool,
+    /// The solver of the constrained planner's QPs: `banded`, an interior point on their banded
+    /// normal equations, or `clarabel`, the general solver it is tested against (same optimum,
+    /// several times slower per solve).
+    #[arg(long, value_enum, default_value_t = paper::trajopt().scp.solver)]
+    #[serde(default = "clarabel_before_banded")]
+    pub plan_qp: QpSolver,
     /// Episodes to train in all (a resumed run stops at the same total).
     #[arg(long, default_value_t = 10)]
     pub episodes: u64,
@@ -261,6 +269,11 @@ mod paper {
 /// dt 1, whatever the default is now.
 fn ou_dt_before_its_default_changed() -> f64 {
     1.0
+}
+
+/// The QP solver of a stored run.json without `plan_qp`: such runs solved with Clarabel.
+fn clarabel_before_banded() -> QpSolver {
+    QpSolver::Clarabel
 }
 
 /// The planner of a stored run.json without `plan_curvature`: such runs planned with the LP.
@@ -488,5 +501,14 @@ mod tests {
         stored.as_object_mut().unwrap().remove("plan_curvature");
         let back: RunConfig = serde_json::from_value(stored).unwrap();
         assert!(!back.plan_curvature, "an older run resumes with the planner it began with");
+    }
+
+    #[test]
+    fn a_stored_run_without_plan_qp_solved_with_clarabel() {
+        let mut stored = serde_json::to_value(RunConfig::default()).unwrap();
+        assert_eq!(RunConfig::default().plan_qp, QpSolver::Banded);
+        stored.as_object_mut().unwrap().remove("plan_qp");
+        let back: RunConfig = serde_json::from_value(stored).unwrap();
+        assert_eq!(back.plan_qp, QpSolver::Clarabel, "an older run resumes with the solver it began with");
     }
 }
