@@ -65,7 +65,11 @@ impl BandedQp {
             self.structure = Some(Structure::new(&p, &a));
         }
         let st = self.structure.as_ref().expect("built above");
-        let (x, iterations) = interior_point(st, p_values, q, a_values, b, self.tolerance)?;
+        // Mehrotra's start saves most iterations, but on a badly scaled QP its shifted point can
+        // land where the iteration stalls: then the plain start, which always converges on a
+        // feasible QP.
+        let (x, iterations) = interior_point(st, p_values, q, a_values, b, self.tolerance, true)
+            .or_else(|| interior_point(st, p_values, q, a_values, b, self.tolerance, false))?;
         (self.x, self.iterations) = (x, iterations);
         Some(&self.x)
     }
@@ -252,6 +256,7 @@ fn interior_point(
     a: &[f64],
     b: &[f64],
     tolerance: f64,
+    mehrotra_start: bool,
 ) -> Option<(Vec<f64>, usize)> {
     let (n, m) = (st.n, b.len());
     let scale_d = 1.0 + q.iter().fold(0.0f64, |s, v| s.max(v.abs()));
@@ -301,7 +306,7 @@ fn interior_point(
         };
         let rc_aff: Vec<f64> = s.iter().zip(&z).map(|(s, z)| -s * z).collect();
         step(&rc_aff, &mut dx, &mut ds, &mut dz, &mut tmp);
-        if iteration == 0 {
+        if iteration == 0 && mehrotra_start {
             // Mehrotra's starting point (Nocedal & Wright, Sec. 14.2, for LPs): the full affine
             // step from the trivial point, shifted back into the positive orthant and then
             // centred, so that multipliers start near the size the dual residual asks for (the
