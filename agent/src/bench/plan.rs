@@ -1,6 +1,6 @@
 //! `agent bench plan`: one planning call (Algorithm 1's initial plan + up to 20 iterations) at
 //! the paper's network sizes for several horizons, unconstrained (L-BFGS) and constrained (SCP,
-//! with and without the curvature model), from eight contexts,
+//! with and without the curvature model), from eight contexts (or `--contexts`),
 //! beside `torch.optim.LBFGS` over the same weights (`scripts/bench_plan_torch.py`, run in the
 //! same process tree).
 
@@ -15,6 +15,7 @@ use candle_core::{Device, Result};
 use crate::ddpg::{CriticKind, Ddpg, DdpgConfig};
 use crate::dynamics::{Dynamics, DynamicsConfig};
 use crate::env::EnvSpec;
+use crate::explore::scp::QpSolver;
 use crate::explore::{Nets, StepContext, TrajOpt, TrajOptConfig};
 
 /// The paper's mean start pose of the Baxter task, where constrained planning is timed.
@@ -51,12 +52,13 @@ pub fn networks() -> Result<(Ddpg, Dynamics)> {
     Ok((ddpg, psi))
 }
 
-/// The contexts planned from: the paper's mean start pose and seven poses around it (each joint
-/// moved up to ±0.15 rad), each with its own latent. Seeded, so every run plans the same.
-fn contexts() -> Vec<(Vec<f32>, Vec<f64>)> {
+/// The contexts planned from: the paper's mean start pose and `count − 1` poses around it (each
+/// joint moved up to ±0.15 rad), each with its own latent. Seeded, so every run plans the same,
+/// and the first eight are the same for every count.
+fn contexts(count: usize) -> Vec<(Vec<f32>, Vec<f64>)> {
     use rand::Rng;
     let mut r = crate::nn::rng(11);
-    (0..8)
+    (0..count)
         .map(|k| {
             let z: Vec<f32> = (0..20).map(|i| -0.5 + i as f32 / 19.0 + r.random_range(-0.3..0.3)).collect();
             let q = MEAN_POSE.iter().map(|&q| if k == 0 { q } else { q + r.random_range(-0.15..0.15) }).collect();
@@ -67,8 +69,8 @@ fn contexts() -> Vec<(Vec<f32>, Vec<f64>)> {
 
 /// Mean ms per call over `calls` calls from each context, mean final objective, and how many
 /// contexts' plans have a point outside the boxes.
-fn time_calls(explorer: &mut TrajOpt, nets: Nets, calls: usize) -> Result<(f64, f64, usize)> {
-    let contexts = contexts();
+fn time_calls(explorer: &mut TrajOpt, nets: Nets, calls: usize, contexts: usize) -> Result<(f64, f64, usize)> {
+    let contexts = self::contexts(contexts);
     let (mut ms, mut value, mut outside) = (0.0, 0.0, 0);
     for (z, q) in &contexts {
         let ctx = StepContext { z, joints: Some(q) };
@@ -85,23 +87,32 @@ fn time_calls(explorer: &mut TrajOpt, nets: Nets, calls: usize) -> Result<(f64, 
     Ok((ms, value, outside))
 }
 
-/// Times the candle planners; `spec` supplies the constraints (else the action box only).
-pub fn candle_rows(spec: &EnvSpec, horizons: &[usize], calls: usize) -> std::result::Result<Vec<PlanRow>, BenchError> {
+/// Times the candle planners over `contexts` contexts (8 in the tables of BENCHMARKS.md);
+/// `spec` supplies the constraints (else the action box only), `qp` the constrained planner's
+/// QP solver.
+pub fn candle_rows(
+    spec: &EnvSpec,
+    horizons: &[usize],
+    (calls, contexts): (usize, usize),
+    qp: QpSolver,
+) -> std::result::Result<Vec<PlanRow>, BenchError> {
     let (ddpg, psi) = networks()?;
     let nets = Nets { ddpg: &ddpg, psi: &psi };
     let mut rows = Vec::new();
     for &h in horizons {
         let mut reference = TrajOpt::new(spec, TrajOptConfig { fast: false, ..TrajOptConfig::paper(h, false) })?;
         let mut free = TrajOpt::new(spec, TrajOptConfig::paper(h, false))?;
-        let mut boxed = TrajOpt::new(spec, TrajOptConfig::paper(h, true))?;
-        let mut lp_cfg = TrajOptConfig::paper(h, true);
+        let mut boxed_cfg = TrajOptConfig::paper(h, true);
+        boxed_cfg.scp.solver = qp;
+        let mut lp_cfg = boxed_cfg.clone();
+        let mut boxed = TrajOpt::new(spec, boxed_cfg)?;
         lp_cfg.scp.curvature = false;
         let mut linear = TrajOpt::new(spec, lp_cfg)?;
-        let (candle_ms, _, _) = time_calls(&mut reference, nets, calls)?;
-        let (unconstrained_ms, free_value, _) = time_calls(&mut free, nets, calls)?;
-        let (constrained_ms, boxed_value, boxed_out) = time_calls(&mut boxed, nets, calls)?;
+        let (candle_ms, _, _) = time_calls(&mut reference, nets, calls, contexts)?;
+        let (unconstrained_ms, free_value, _) = time_calls(&mut free, nets, calls, contexts)?;
+        let (constrained_ms, boxed_value, boxed_out) = time_calls(&mut boxed, nets, calls, contexts)?;
         let lp_per_call = boxed.last_solves() as f64;
-        let (linear_ms, linear_value, linear_out) = time_calls(&mut linear, nets, calls)?;
+        let (linear_ms, linear_value, linear_out) = time_calls(&mut linear, nets, calls, contexts)?;
         rows.push(PlanRow {
             horizon: h,
             candle_ms,

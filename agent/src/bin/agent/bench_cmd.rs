@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use agent::bench;
 use agent::env::ZenohEnv;
+use agent::explore::scp::QpSolver;
 use clap::{Args, Subcommand};
 
 use crate::conn::Conn;
@@ -123,6 +124,13 @@ pub enum BenchCommand {
         /// Skip the PyTorch baseline.
         #[arg(long)]
         no_torch: bool,
+        /// Contexts (start pose and latent) planned from: the first eight are the tables' own;
+        /// more give a mean value less sensitive to where one context's SCP path ends.
+        #[arg(long, default_value_t = 8)]
+        contexts: usize,
+        /// The solver of the constrained planner's QPs (both SCP columns).
+        #[arg(long, value_enum, default_value_t = agent::explore::scp::ScpConfig::default().solver)]
+        plan_qp: QpSolver,
     },
 }
 
@@ -216,9 +224,25 @@ pub fn bench_cmd(which: BenchCommand) -> Result<(), CliError> {
             let rows = bench::collect::run(&cfg)?;
             print!("{}", bench::collect::table(&cfg, &rows, c.markdown));
         }
-        BenchCommand::Plan { env, connect, horizons, calls, torch_python, torch_script, no_torch } => {
+        BenchCommand::Plan {
+            env,
+            connect,
+            horizons,
+            calls,
+            contexts,
+            torch_python,
+            torch_script,
+            no_torch,
+            plan_qp,
+        } => {
             let torch = (!no_torch).then_some((torch_python.as_str(), torch_script.as_path()));
-            plan(env.map(|key| Conn { env: key, connect, ..Conn::default() }), &horizons, calls, torch)?;
+            plan(
+                env.map(|key| Conn { env: key, connect, ..Conn::default() }),
+                &horizons,
+                (calls, contexts),
+                torch,
+                plan_qp,
+            )?;
         }
     }
     Ok(())
@@ -237,15 +261,16 @@ fn show<T: serde::Serialize>(json: bool, value: &T, table: impl FnOnce(&T) -> St
 fn plan(
     conn: Option<Conn>,
     horizons: &[usize],
-    calls: usize,
+    (calls, contexts): (usize, usize),
     torch: Option<(&str, &std::path::Path)>,
+    qp: QpSolver,
 ) -> Result<(), CliError> {
     train_cmd::set_threads(1);
     let spec = match conn {
         Some(conn) => ZenohEnv::connect(&conn.env, conn.config())?.spec().clone(),
         None => bench::plan::box_only_spec(6),
     };
-    let mut rows = bench::plan::candle_rows(&spec, horizons, calls)?;
+    let mut rows = bench::plan::candle_rows(&spec, horizons, (calls, contexts), qp)?;
     if let Some((python, script)) = torch {
         let dir = std::env::temp_dir().join(format!("agent-bench-{}", std::process::id()));
         let torch = bench::plan::torch_ms(python, script, horizons, calls, &dir)?;
