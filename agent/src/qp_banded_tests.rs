@@ -141,3 +141,38 @@ fn the_ordering_makes_a_chain_banded() {
     let st = Structure::new(&csc(n, n, &upper), &csc(0, n, &[]));
     assert_eq!(st.band, 1);
 }
+
+#[test]
+fn it_is_more_accurate_than_the_clarabel_setting_the_planner_used() {
+    // The planner's QPs went to Clarabel at gap and feasibility 1e-6 (`Qp::new(Some(1e-6))`) and
+    // go to this solver at 1e-8. Against Clarabel at 1e-10 as the reference optimum, this
+    // solver's objective is within 1e-7 (relative) on every QP, and over all of them at least ten
+    // times closer than the 1e-6 setting's (measured: 6e-10 against 6e-8 on average). So the
+    // planner's lower value at H = 10 was not a less accurate solve (BENCHMARKS.md, 2026-12-24).
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+    let (mut banded_total, mut loose_total) = (0.0, 0.0);
+    for case in 0..40 {
+        let sigma = if case % 4 == 0 { 0.0 } else { rng.random_range(0.1..5.0) };
+        let (p, a, q, b) = planner_like(&mut rng, 6, 11, sigma);
+        let objective = |x: &[f64]| {
+            let mut px = vec![0.0; x.len()];
+            Structure::new(&p, &a).p_times(&p.nzval, x, &mut px);
+            (0..x.len()).map(|i| 0.5 * x[i] * px[i] + q[i] * x[i]).sum::<f64>()
+        };
+        let mut solve_with =
+            |qp: &mut Qp| qp.solve(&p.nzval, &q, &a.nzval, &b, || (p.clone(), a.clone())).map(|x| x.to_vec());
+        let reference = objective(&solve_with(&mut Qp::new(Some(1e-10))).unwrap());
+        let loose = objective(&solve_with(&mut Qp::new(Some(1e-6))).unwrap());
+        let got = BandedQp::new(1e-8).solve(&p.nzval, &q, &a.nzval, &b, || (p.clone(), a.clone())).unwrap().to_vec();
+        let error = (objective(&got) - reference).abs() / (1e-3 + reference.abs());
+        assert!(error <= 1e-7, "case {case}: objective {} against {reference}", objective(&got));
+        banded_total += error;
+        loose_total += (loose - reference).abs() / (1e-3 + reference.abs());
+    }
+    eprintln!(
+        "mean relative objective error: banded {:.1e}, Clarabel at 1e-6 {:.1e}",
+        banded_total / 40.0,
+        loose_total / 40.0
+    );
+    assert!(10.0 * banded_total <= loose_total, "banded {banded_total:.2e} against Clarabel at 1e-6 {loose_total:.2e}");
+}
