@@ -120,9 +120,9 @@ fn it_finds_clarabels_optimum_on_random_planner_shaped_qps() {
         let (fw, fg) = (objective(&want), objective(&got));
         assert!((fw - fg).abs() <= 1e-6 * (1.0 + fw.abs()), "case {case}: objective {fg} against Clarabel's {fw}");
         let mut ax = vec![0.0; b.len()];
-        for col in 0..a.n {
+        for (col, &x) in got.iter().enumerate() {
             for idx in a.colptr[col]..a.colptr[col + 1] {
-                ax[a.rowval[idx]] += a.nzval[idx] * got[col];
+                ax[a.rowval[idx]] += a.nzval[idx] * x;
             }
         }
         let worst = ax.iter().zip(&b).fold(0.0f64, |m, (ax, b)| m.max(ax - b));
@@ -159,7 +159,7 @@ fn it_is_more_accurate_than_the_clarabel_setting_the_planner_used() {
             Structure::new(&p, &a).p_times(&p.nzval, x, &mut px);
             (0..x.len()).map(|i| 0.5 * x[i] * px[i] + q[i] * x[i]).sum::<f64>()
         };
-        let mut solve_with =
+        let solve_with =
             |qp: &mut Qp| qp.solve(&p.nzval, &q, &a.nzval, &b, || (p.clone(), a.clone())).map(|x| x.to_vec());
         let reference = objective(&solve_with(&mut Qp::new(Some(1e-10))).unwrap());
         let loose = objective(&solve_with(&mut Qp::new(Some(1e-6))).unwrap());

@@ -154,7 +154,7 @@ fn clarabel_before_banded() -> QpSolver {
 
 /// One of the two solvers, kept across iterations.
 enum Solver {
-    Clarabel(Qp),
+    Clarabel(Box<Qp>),
     Banded(BandedQp),
 }
 
@@ -209,7 +209,7 @@ impl Scp {
         let a_pattern = pattern(n, steps, has_ee);
         let p_pattern = curvature_pattern(n, steps, has_ee);
         let qp = match cfg.solver {
-            QpSolver::Clarabel => Solver::Clarabel(Qp::new(Some(1e-6))),
+            QpSolver::Clarabel => Solver::Clarabel(Box::new(Qp::new(Some(1e-6)))),
             QpSolver::Banded => Solver::Banded(BandedQp::new(1e-8)),
         };
         Self { n, steps, has_ee, a_pattern, p_pattern, qp, cfg, solves: 0 }
