@@ -1,16 +1,16 @@
 #!/usr/bin/env bash
 # `make demo`: the main job on the embedded default (Zenoh peer mode on loopback). On the Baxter
 # insertion twin: collect 50 demonstrations through the env server, take the embedding and Ψ
-# pretrained from their pixels, then train DDPG (V critic) with constrained latent trajectory
+# pretrained from their pixels, then train DDPG (Q critic) with constrained latent trajectory
 # optimisation and with OU noise, two seeds each, two env servers in parallel; write the learning
 # curves (PNG) and the Table-I success table. Everything lands in runs/demo/; rerunning continues
 # what is there.
 #
-# The embedding: by default the one committed in results/baxter/table1/pretrained, which
-# `agent pretrain --tcn-updates 1500 --psi-updates 5000` made from the 50 demonstrations this
-# collector gives (recorded before the spec gained the hard envelope, so training notes "another
-# spec"); pretraining it takes longer than the whole demo on 2 cores. DEMO_PRETRAIN=1 pretrains a new one here instead (about 10-40 minutes more,
-# and another embedding moves the results: RESULTS.md).
+# The embedding: by default the one committed in results/baxter/pilot-predict/pretrained, which
+# `agent pretrain --tcn-updates 3000 --psi-updates 5000 --predict 5 --seed 0` made from the 50
+# demonstrations this collector gives; pretraining it takes longer than the whole demo on 2
+# cores. DEMO_PRETRAIN=1 pretrains a new one here instead (about 20-60 minutes more, and another
+# embedding moves the results: RESULTS.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
@@ -43,11 +43,12 @@ echo "== agent built"
 if [ ! -f "$PRE/meta.json" ]; then
   if [ "${DEMO_PRETRAIN:-0}" = 1 ]; then
     echo "== 2/3 pretraining the embedding (Eqs. 1-2) and Ψ (Eq. 5) from the demonstrations' pixels"
-    $AGENT pretrain --demos "$DEMOS" --out "$PRE" --tcn-updates 1500 --psi-updates 5000
+    $AGENT pretrain --demos "$DEMOS" --out "$PRE" --tcn-updates 3000 --psi-updates 5000 \
+      --predict 5 --seed 0
   else
-    echo "== 2/3 the embedding and Ψ pretrained from these demonstrations (results/baxter/table1/pretrained)"
+    echo "== 2/3 the embedding and Ψ pretrained from these demonstrations (results/baxter/pilot-predict/pretrained)"
     mkdir -p "$PRE"
-    cp results/baxter/table1/pretrained/meta.json results/baxter/table1/pretrained/nets.safetensors "$PRE/"
+    cp results/baxter/pilot-predict/pretrained/meta.json results/baxter/pilot-predict/pretrained/nets.safetensors "$PRE/"
   fi
 else
   echo "== 2/3 pretrained networks: reusing $PRE"
