@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use agent::demos::{demo_episodes, open_recordings};
 use agent::dynamics::{multistep_error, still_error};
 use agent::dynamics::{Dynamics, DynamicsConfig};
-use agent::pretrain::{train_dynamics, Pretrained};
+use agent::pretrain::{train_dynamics, Pretrained, PsiFit};
 use candle_core::Device;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -78,7 +78,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut psi = Dynamics::new(DynamicsConfig { ..cfg }, 2, &Device::Cpu)?;
         let chunk = updates / 5;
         for round in 0..5 {
-            train_dynamics(&mut psi, &train, chunk, 64, 3 + round, |_, _| {})?;
+            let fit = PsiFit { updates: chunk, batch: 64, unroll: 1, seed: 3 + round };
+            train_dynamics(&mut psi, &train, &fit, |_, _| {})?;
             let mut line = format!("{name:>16} {:>5}:", chunk * (round as usize + 1));
             for (_, eps) in &sets {
                 let tr: Vec<_> = eps.iter().map(|e| e.trajectory()).collect();

@@ -142,6 +142,47 @@ impl Dynamics {
         self.opt.backward_step(&loss)?;
         loss.to_scalar()
     }
+
+    /// Eq. 5 unrolled (not in the paper): from `ẑ_0 = z_t`, `ẑ_{j+1} = Ψ(ẑ_j, a_{t+j})`, the
+    /// mean of `‖Ψ̄(ẑ_j, a_{t+j}) − E(I_{t+j+1})‖` over the first step and every later step that
+    /// lies inside its episode. Gradients flow through the whole unroll, so Ψ learns to keep its
+    /// own predictions on track, which is how the planner uses it. With no later step it is
+    /// [`Dynamics::loss`].
+    pub fn unrolled_loss(&self, z: &Tensor, a: &Tensor, target: &Tensor, later: &[UnrollStep]) -> Result<Tensor> {
+        if later.is_empty() {
+            return self.loss(z, a, target);
+        }
+        let eps = self.cfg.eps;
+        let first = self.predict_latent(z, a)?;
+        let mut sum = safe_norm(&(&first - target)?, eps)?.sum_all()?;
+        let mut count = z.dim(0)? as f64;
+        let mut state = rotate(z, &first, &self.cfg)?;
+        for step in later {
+            let pred = self.predict_latent(&state, &step.a)?;
+            sum = (sum + (safe_norm(&(&pred - &step.target)?, eps)? * &step.mask)?.sum_all()?)?;
+            count += step.mask.sum_all()?.to_scalar::<f32>()? as f64;
+            state = rotate(&state, &pred, &self.cfg)?;
+        }
+        sum / count
+    }
+
+    /// One Adam step on [`Dynamics::unrolled_loss`]; returns the loss.
+    pub fn update_unrolled(&mut self, z: &Tensor, a: &Tensor, target: &Tensor, later: &[UnrollStep]) -> Result<f32> {
+        let loss = self.unrolled_loss(z, a, target, later)?;
+        self.opt.backward_step(&loss)?;
+        loss.to_scalar()
+    }
+}
+
+/// One step of an unrolled Ψ loss after the first ([`Dynamics::unrolled_loss`]), batched.
+#[derive(Debug, Clone)]
+pub struct UnrollStep {
+    /// The recorded action `a_{t+j}`, `[B, action]`.
+    pub a: Tensor,
+    /// The newest latent reached, `E(I_{t+j+1})`, `[B, latent]`.
+    pub target: Tensor,
+    /// 1 where step j lies inside the start's episode, 0 past its end, `[B, 1]`.
+    pub mask: Tensor,
 }
 
 /// Eq. 4's rotation: `[z^{t−k+1}, …, z^t] ↦ [z^{t−k+2}, …, z^t, new]`.

@@ -16,7 +16,7 @@ use crate::embedding::{self, DemoError, Demonstrations, EmbeddingConfig, Tcn};
 use crate::env::record::{RecordError, Recording};
 
 mod fit;
-pub use fit::train_dynamics;
+pub use fit::{train_dynamics, PsiFit};
 
 /// Format version of a pretraining checkpoint's `meta.json` `config`.
 pub const FORMAT: u32 = 1;
@@ -84,6 +84,9 @@ pub struct PretrainConfig {
     /// L2 weight decay of Ψ's Adam.
     #[serde(default)]
     pub psi_weight_decay: f64,
+    /// Steps of Ψ's unrolled loss ([`Dynamics::unrolled_loss`]; 1: Eq. 5).
+    #[serde(default = "one_step")]
+    pub psi_unroll: usize,
     /// Seeds every initialisation and every sampler.
     pub seed: u64,
 }
@@ -104,9 +107,15 @@ impl PretrainConfig {
             psi_residual: false,
             psi_sphere: false,
             psi_weight_decay: 0.0,
+            psi_unroll: 1,
             seed: 0,
         }
     }
+}
+
+/// Settings saved before Ψ's loss could be unrolled trained it on Eq. 5.
+fn one_step() -> usize {
+    1
 }
 
 /// Which network a progress report is about.
@@ -322,7 +331,8 @@ pub fn pretrain_psi(
         ..DynamicsConfig::paper(latent, cfg.stack, m)
     };
     let mut psi = Dynamics::new(psi_cfg, cfg.seed + 2, &Device::Cpu)?;
-    let psi_loss = train_dynamics(&mut psi, &episodes, cfg.psi_updates, cfg.psi_batch, cfg.seed + 3, &mut progress)?;
+    let fit = PsiFit { updates: cfg.psi_updates, batch: cfg.psi_batch, unroll: cfg.psi_unroll, seed: cfg.seed + 3 };
+    let psi_loss = train_dynamics(&mut psi, &episodes, &fit, &mut progress)?;
     let trajectories: Vec<_> = episodes.iter().map(DemoEpisode::trajectory).collect();
     let losses = Losses {
         tcn_ae: None,

@@ -12,6 +12,8 @@ use safetensors::tensor::{Dtype, TensorView};
 
 use crate::ddpg::{Batch, NStep};
 
+mod unroll;
+
 /// One transition; `r` is the reward received on arriving in `z_next`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Transition {
@@ -224,10 +226,28 @@ impl Replay {
         count: usize,
         device: &Device,
     ) -> candle_core::Result<Batch> {
-        assert!(k <= n && count > 0 && count <= self.len, "{k} of {n} from {count} first slots of {}", self.len);
+        let idx = self.draw_batch(n, k, count);
+        self.gather(&idx, device)
+    }
+
+    /// The slots [`Replay::sample_with_first`] would gather (the same draws from the same
+    /// stream), for a caller that needs more from them than one batch ([`Replay::batch_at`],
+    /// [`Replay::unroll_at`]). With `k` = 0, [`Replay::sample`]'s.
+    pub fn draw_batch(&mut self, n: usize, k: usize, count: usize) -> Vec<usize> {
+        assert!(
+            k <= n && (k == 0 || count > 0 && count <= self.len),
+            "{k} of {n} from {count} first slots of {}",
+            self.len
+        );
+        assert!(self.len > 0, "sampling an empty replay buffer");
         let mut idx = self.draw(k, count);
         idx.extend(self.draw(n - k, self.len));
-        self.gather(&idx, device)
+        idx
+    }
+
+    /// The batch at slots drawn by [`Replay::draw_batch`].
+    pub fn batch_at(&self, idx: &[usize], device: &Device) -> candle_core::Result<Batch> {
+        self.gather(idx, device)
     }
 
     /// Whether sampled batches carry n-step returns with discount γ ([`crate::ddpg::NStep`]);

@@ -58,6 +58,19 @@ fn train_cmd(server: &Server, out: &std::path::Path, extra: &[&str]) -> Command 
     cmd
 }
 
+/// `agent train` on the mock for `episodes` with `flags` on top of [`train_cmd`]'s; its rows.
+fn run_on_mock(
+    server: &Server,
+    out: &std::path::Path,
+    episodes: usize,
+    flags: &[&str],
+) -> Vec<agent::train::EpisodeMetrics> {
+    let episodes = episodes.to_string();
+    let mut cmd = train_cmd(server, out, &[&["--episodes", &episodes], flags].concat());
+    assert!(cmd.status().unwrap().success(), "{}", out.display());
+    rows_of(&out.join("metrics.csv"))
+}
+
 fn replay_pushed(out: &std::path::Path) -> (usize, u64) {
     let r = agent::replay::Replay::load(&out.join("checkpoint/replay.safetensors"), 3, 2).unwrap();
     (r.len(), r.pushed())
@@ -87,12 +100,7 @@ fn a_killed_run_with_terminal_time_limits_and_n_step_returns_resumes_as_an_unint
 fn terminal_time_limits_and_n_step_returns_change_the_critic_and_a_radius_bounds_the_plan() {
     let server = Server::start("py_envs/Mock-v0", &unique_key("ends"), &[]);
     let tmp = std::env::temp_dir().join(format!("rlenv-ends-{}", agent::env::random_hex(6)));
-    let run = |name: &str, flags: &[&str]| {
-        let out = tmp.join(name);
-        let mut cmd = train_cmd(&server, &out, &[&["--episodes", "3"], flags].concat());
-        assert!(cmd.status().unwrap().success(), "{name}");
-        rows_of(&out.join("metrics.csv"))
-    };
+    let run = |name: &str, flags: &[&str]| run_on_mock(&server, &tmp.join(name), 3, flags);
     // The mock's episodes end at its 10-step time limit, so the critic's targets differ from the
     // first training iteration on, and so does the actor trained on it.
     let (bootstrapped, ended) = (run("boot", &[]), run("ended", &["--time-limit-terminal", "true"]));
@@ -123,18 +131,40 @@ fn terminal_time_limits_and_n_step_returns_change_the_critic_and_a_radius_bounds
 fn a_layer_normalised_critic_trains_and_the_planner_plans_through_it() {
     let server = Server::start("py_envs/Mock-v0", &unique_key("layernorm"), &[]);
     let tmp = std::env::temp_dir().join(format!("rlenv-layernorm-{}", agent::env::random_hex(6)));
-    let run = |name: &str, flags: &[&str]| {
-        let out = tmp.join(name);
-        let mut cmd = train_cmd(&server, &out, &[&["--episodes", "2"], flags].concat());
-        assert!(cmd.status().unwrap().success(), "{name}");
-        rows_of(&out.join("metrics.csv"))
-    };
+    let run = |name: &str, flags: &[&str]| run_on_mock(&server, &tmp.join(name), 2, flags);
     let (plain, normed) = (run("plain", &[]), run("normed", &["--critic-layer-norm", "true"]));
     assert_eq!(plain[0].explore_return, normed[0].explore_return, "the same first episode");
     assert_ne!(plain[0].eval_return, normed[0].eval_return);
     let planned = run("planned", &["--critic-layer-norm", "true", "--explore", "trajopt"]);
     assert_eq!(planned.len(), 2);
     assert!(planned.iter().all(|r| r.mean_plan_deviation > 0.0), "{planned:?}");
+    std::fs::remove_dir_all(tmp).unwrap();
+}
+
+/// Ψ trained on a loss unrolled over 3 steps: the same first episode, another Ψ loss from the
+/// first training on (it averages chained predictions), so another Ψ after it; 0 steps refused.
+#[test]
+fn an_unrolled_psi_loss_trains_another_psi() {
+    let server = Server::start("py_envs/Mock-v0", &unique_key("unroll"), &[]);
+    let tmp = std::env::temp_dir().join(format!("rlenv-unroll-{}", agent::env::random_hex(6)));
+    let (one, three) = (
+        run_on_mock(&server, &tmp.join("one"), 2, &[]),
+        run_on_mock(&server, &tmp.join("three"), 2, &["--psi-unroll", "3"]),
+    );
+    assert_eq!(one[0].explore_return, three[0].explore_return, "the same first episode");
+    assert_eq!(one[0].psi_error, three[0].psi_error, "the same untrained Ψ");
+    assert!(three.iter().all(|r| r.psi_loss.is_finite() && r.psi_loss > 0.0), "{three:?}");
+    assert_ne!(one[0].psi_loss, three[0].psi_loss);
+    assert_ne!(one[1].psi_error, three[1].psi_error);
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.join("three/run.json")).unwrap()).unwrap();
+    assert_eq!(run.get("psi_unroll").and_then(|v| v.as_u64()), Some(3), "{run}");
+    let refused = train_cmd(&server, &tmp.join("zero"), &["--psi-unroll", "0"])
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--psi-unroll"), "{refused:?}");
     std::fs::remove_dir_all(tmp).unwrap();
 }
 

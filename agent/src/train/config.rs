@@ -213,6 +213,12 @@ pub struct RunConfig {
     /// L2 weight decay of Ψ's Adam during training.
     #[arg(long, default_value_t = paper::psi().weight_decay)]
     pub psi_weight_decay: f64,
+    /// Steps over which Ψ's training loss is unrolled through its own predictions (not in the
+    /// paper; 1: Eq. 5). With K > 1 each sampled transition and the K − 1 after it in its episode
+    /// train Ψ on K chained predictions, the way the planner and the psi_error column use Ψ
+    /// (docs/LEARNER.md).
+    #[arg(long, default_value_t = 1, value_name = "K", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    pub psi_unroll: usize,
     /// Observation entries used directly as the state, comma-separated and joined in that order
     /// (e.g. `state`, or `position,velocity`). Without it and without --embedding, a box
     /// observation is used whole, and a dict observation gives all its float box entries in the

@@ -367,13 +367,18 @@ impl Trainer {
             false => 0,
         };
         let mut total = 0.0;
+        let unroll = self.cfg.psi_unroll;
         for _ in 0..n {
-            let b = match from_demos {
-                0 => self.replay.sample(self.cfg.batch, &Device::Cpu)?,
-                k => self.replay.sample_with_first(self.cfg.batch, k, self.demo_transitions, &Device::Cpu)?,
-            };
+            let idx = self.replay.draw_batch(self.cfg.batch, from_demos, self.demo_transitions);
+            let b = self.replay.batch_at(&idx, &Device::Cpu)?;
             let newest = b.z_next.narrow(1, state - latent, latent)?;
-            total += self.psi.update(&b.z, &b.a, &newest)? as f64;
+            total += match unroll {
+                1 => self.psi.update(&b.z, &b.a, &newest)?,
+                k => {
+                    let later = self.replay.unroll_at(&idx, k, latent, &Device::Cpu)?;
+                    self.psi.update_unrolled(&b.z, &b.a, &newest, &later)?
+                }
+            } as f64;
             let psi = v_critic.then_some(&self.psi);
             self.ddpg.update_critic(&b, psi)?;
             if self.progress.updates % self.cfg.policy_delay == 0 {

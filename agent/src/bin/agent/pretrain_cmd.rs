@@ -46,6 +46,10 @@ pub struct PretrainArgs {
     /// L2 weight decay of Ψ's Adam.
     #[arg(long, default_value_t = paper().psi_weight_decay)]
     pub psi_weight_decay: f64,
+    /// Steps over which Ψ's loss is unrolled through its own predictions (not in the paper; 1:
+    /// Eq. 5); `agent train --psi-unroll` does the same online.
+    #[arg(long, default_value_t = paper().psi_unroll, value_name = "K", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    pub psi_unroll: usize,
     /// Reuse the frozen embedding of an earlier `agent pretrain --out DIR` and train only Ψ
     /// (its stack and image key come from there; the embedding flags are ignored).
     #[arg(long, value_name = "DIR")]
@@ -99,6 +103,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<(), CliError> {
     cfg.embedding.predict = a.predict;
     cfg.seed = a.seed;
     (cfg.psi_residual, cfg.psi_sphere, cfg.psi_weight_decay) = (a.psi_residual, a.psi_sphere, a.psi_weight_decay);
+    cfg.psi_unroll = a.psi_unroll;
     let reused = match &a.tcn_from {
         Some(dir) => {
             let earlier = agent::pretrain::Pretrained::load(dir)?;
