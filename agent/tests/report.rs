@@ -26,8 +26,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use agent::report::{
-    aggregate, best_window, blocks, final_returns, load, plot, render_rgb, report_dir, summarize, t_975, Column,
-    PlotOptions, ReportError, ReportOptions, ReturnOptions, ReturnTable, SavGol, SuccessColumn, SuccessOptions,
+    aggregate, best_window, blocks, final_returns, load, plot, render_rgb, report_dir, rolling_rate, summarize, t_975,
+    Column, PlotOptions, ReportError, ReportOptions, ReturnOptions, ReturnTable, SavGol, SuccessColumn, SuccessOptions,
     SuccessTable,
 };
 
@@ -381,7 +381,7 @@ fn rendered_figure_shows_each_method_colour() {
     curves_experiment(&tmp.0);
     let exp = load(&tmp.0).expect("load");
     for smooth in [true, false] {
-        let opts = PlotOptions { width: 800, height: 400, smooth, title: None };
+        let opts = PlotOptions { width: 800, height: 400, smooth, ..PlotOptions::default() };
         let rgb = render_rgb(&exp, &opts).expect("render");
         assert_eq!(rgb.len(), 800 * 400 * 3);
         let pixels: std::collections::HashSet<[u8; 3]> = rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
@@ -389,6 +389,42 @@ fn rendered_figure_shows_each_method_colour() {
         assert!(pixels.contains(&[31, 119, 180]), "no blue (first method) pixel");
         assert!(pixels.contains(&[214, 39, 40]), "no red (second method) pixel");
     }
+}
+
+/// Over the last 3 of F T T F T T: 0/1, 1/2, 2/3, then 2/3, 2/3, 2/3; a window of 1 is the
+/// series itself. Its peak is Table I's best window.
+#[test]
+fn the_rolling_success_rate_counts_the_last_window() {
+    let s = [false, true, true, false, true, true];
+    let want = [0.0, 0.5, 2.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0];
+    rolling_rate(&s, 3).iter().zip(want).for_each(|(g, w)| assert!(close(*g, w, 1e-12), "{g} vs {w}"));
+    assert_eq!(rolling_rate(&s, 1), [0.0, 1.0, 1.0, 0.0, 1.0, 1.0]);
+    let peak = rolling_rate(&s, 3).into_iter().fold(0.0, f64::max);
+    assert_eq!(peak, best_window(&s, 3).unwrap().rate);
+}
+
+/// A third panel, the rolling success rate, appears once a run has succeeded.
+#[test]
+fn a_run_that_succeeded_adds_the_success_panel() {
+    let (plain, succeeded) = (TempDir::new("nosuccess"), TempDir::new("success"));
+    for (root, success) in [(&plain.0, false), (&succeeded.0, true)] {
+        for seed in 0..2 {
+            let rows: Vec<Row> = (0..40)
+                .map(|k| Row { explore_return: k as f64, explore_success: success && k % 3 == seed, ..Row::default() })
+                .collect();
+            write_run(&root.join("ou").join(format!("seed{seed}")), &rows);
+        }
+    }
+    let opts = PlotOptions { width: 900, height: 300, ..PlotOptions::default() };
+    let render = |root: &Path| render_rgb(&load(root).expect("load"), &opts).expect("render");
+    let (two, three) = (render(&plain.0), render(&succeeded.0));
+    // Each panel's y axis is a dark vertical line over most of the figure's height.
+    let axes = |rgb: &[u8]| {
+        let dark = |x: usize, y: usize| rgb[(y * 900 + x) * 3..][..3].iter().all(|&c| c < 80);
+        let line: Vec<bool> = (0..900).map(|x| (0..300).filter(|&y| dark(x, y)).count() > 150).collect();
+        (1..900).filter(|&x| line[x] && !line[x - 1]).count() + usize::from(line[0])
+    };
+    assert_eq!((axes(&two), axes(&three)), (2, 3));
 }
 
 #[test]

@@ -30,7 +30,9 @@ pub use load::{load, read_metrics};
 pub use plot::{plot, render_rgb, PlotOptions};
 pub use returns::{blocks, Block, Diagnostics, ReturnCell, ReturnOptions, ReturnRow, ReturnTable};
 pub use stats::{aggregate, summarize, t_975, SavGol, Summary};
-pub use success::{best_window, final_returns, BestWindow, FinalReturn, SuccessOptions, SuccessRow, SuccessTable};
+pub use success::{
+    best_window, final_returns, rolling_rate, BestWindow, FinalReturn, SuccessOptions, SuccessRow, SuccessTable,
+};
 
 /// Everything that can go wrong while reading an experiment or writing its report.
 #[derive(Debug, thiserror::Error)]
@@ -318,6 +320,14 @@ impl SuccessColumn {
         }
     }
 
+    /// What its episodes are called in a caption: the paper's executions, or evaluations.
+    pub fn episodes(self) -> &'static str {
+        match self {
+            SuccessColumn::Explore => "executions",
+            SuccessColumn::Eval => "evaluations",
+        }
+    }
+
     /// This column's value in one episode.
     pub fn get(self, e: &Episode) -> bool {
         match self {
@@ -412,7 +422,7 @@ pub fn report_dir(dir: &Path, opts: &ReportOptions) -> Result<Report, ReportErro
     let returns = ReturnTable::compute(&experiment, &opts.returns)?;
     let final_eval = final_returns(&experiment, Column::EvalReturn, opts.final_episodes);
     let curves = dir.join("curves.png");
-    plot(&experiment, &curves, &opts.plot)?;
+    plot(&experiment, &curves, &PlotOptions { success: opts.success, ..opts.plot.clone() })?;
     let markdown = dir.join("success.md");
     std::fs::write(&markdown, success.to_markdown())
         .map_err(|source| ReportError::Io { path: markdown.clone(), source })?;

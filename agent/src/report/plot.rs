@@ -1,5 +1,7 @@
 //! The learning-curve figure: exploration return (left) and deterministic-policy return
-//! (right) against episodes, one colour per method, as in the paper's Figs. 3–6.
+//! (middle or right) against episodes, one colour per method, as in the paper's Figs. 3–6; and,
+//! when any run succeeded, a third panel of the success rate over the last Table I window, the
+//! curve whose peak Table I reports (the paper's Fig. 6 shows the same for Baxter).
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -7,7 +9,7 @@ use std::sync::OnceLock;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::{Column, Experiment, ReportError, SavGol, Summary};
+use super::{aggregate, rolling_rate, Column, Experiment, ReportError, SavGol, SuccessOptions, Summary};
 
 /// The font used when `AGENT_FONT` is unset (Debian's `fonts-dejavu-core`).
 const DEJAVU: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
@@ -40,13 +42,15 @@ pub struct PlotOptions {
     /// Whether to draw the Savitzky–Golay smoothed mean (window 21, order 1) in bold over a light
     /// raw mean, as the paper does (on).
     pub smooth: bool,
-    /// A title above both panels (none).
+    /// A title above the panels (none).
     pub title: Option<String>,
+    /// The success panel's window and column (Table I's; `report_dir` passes its own).
+    pub success: SuccessOptions,
 }
 
 impl Default for PlotOptions {
     fn default() -> Self {
-        PlotOptions { width: 1600, height: 600, smooth: true, title: None }
+        PlotOptions { width: 1600, height: 600, smooth: true, title: None, success: SuccessOptions::default() }
     }
 }
 
@@ -123,9 +127,21 @@ fn draw<DB: DrawingBackend>(
         Some(t) => root.titled(t, ("sans-serif", 30.0 * scale))?,
         None => root.clone(),
     };
-    let panels = area.split_evenly((1, 2));
-    panel(&panels[0], experiment, Column::ExploreReturn, "Exploration", opts, true)?;
-    panel(&panels[1], experiment, Column::EvalReturn, "Deterministic policy", opts, false)
+    let succeeded =
+        experiment.methods.iter().flat_map(|m| &m.runs).any(|r| r.successes(opts.success.column).contains(&true));
+    let panels = area.split_evenly((1, if succeeded { 3 } else { 2 }));
+    let returns = |column| curves(experiment, opts, |r| r.series(column));
+    panel(&panels[0], experiment, returns(Column::ExploreReturn), ("Exploration", "Return"), opts, None, true)?;
+    panel(&panels[1], experiment, returns(Column::EvalReturn), ("Deterministic policy", "Return"), opts, None, false)?;
+    if succeeded {
+        let (window, column) = (opts.success.window, opts.success.column);
+        let rate = curves(experiment, opts, |r| {
+            rolling_rate(&r.successes(column), window).iter().map(|v| 100.0 * v).collect()
+        });
+        let caption = format!("Success, last {window} {}", column.episodes());
+        panel(&panels[2], experiment, rate, (&caption, "Success rate (%)"), opts, Some((0.0, 100.0)), false)?;
+    }
+    Ok(())
 }
 
 /// A method's curves, computed once for both the range and the drawing.
@@ -134,28 +150,35 @@ struct Curves {
     smoothed: Option<Vec<f64>>,
 }
 
-fn panel<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    experiment: &Experiment,
-    column: Column,
-    caption: &str,
-    opts: &PlotOptions,
-    legend: bool,
-) -> DrawResult<DB> {
-    let scale = f64::from(opts.height) / 600.0;
-    let curves: Vec<Curves> = experiment
+/// Every method's per-episode mean, spread and smoothed mean of a per-run series.
+fn curves(experiment: &Experiment, opts: &PlotOptions, series: impl Fn(&super::Run) -> Vec<f64>) -> Vec<Curves> {
+    experiment
         .methods
         .iter()
         .map(|m| {
-            let summary = m.curve(column);
+            let summary = aggregate(&m.runs.iter().map(&series).collect::<Vec<_>>());
             let smoothed =
                 opts.smooth.then(|| SavGol::PAPER.apply(&summary.iter().map(|s| s.mean).collect::<Vec<_>>()));
             Curves { summary, smoothed }
         })
-        .collect();
+        .collect()
+}
+
+/// One panel, captioned and with its y axis named by `labels`; `y` fixes the range (unset: it
+/// covers the curves).
+fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    experiment: &Experiment,
+    curves: Vec<Curves>,
+    (caption, y_desc): (&str, &str),
+    opts: &PlotOptions,
+    y: Option<(f64, f64)>,
+    legend: bool,
+) -> DrawResult<DB> {
+    let scale = f64::from(opts.height) / 600.0;
     let episodes = experiment.methods.iter().map(|m| m.max_episodes()).max().unwrap_or(0);
     let x_max = episodes.saturating_sub(1).max(1) as f64;
-    let (y_lo, y_hi) = y_range(&curves);
+    let (y_lo, y_hi) = y.unwrap_or_else(|| y_range(&curves));
     let mut chart = ChartBuilder::on(area)
         .caption(caption, ("sans-serif", 26.0 * scale))
         .margin((12.0 * scale) as u32)
@@ -165,7 +188,7 @@ fn panel<DB: DrawingBackend>(
     chart
         .configure_mesh()
         .x_desc("Episode")
-        .y_desc("Return")
+        .y_desc(y_desc)
         .label_style(("sans-serif", 16.0 * scale))
         .axis_desc_style(("sans-serif", 20.0 * scale))
         .x_label_formatter(&|x| format!("{x:.0}"))

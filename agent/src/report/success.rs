@@ -52,6 +52,22 @@ pub fn best_window(successes: &[bool], window: usize) -> Option<BestWindow> {
     Some(BestWindow { rate: best as f64 / len as f64, successes: best, start, len, short: successes.len() < window })
 }
 
+/// The success rate over the last `window` entries up to and including each one (over all the
+/// entries so far while fewer have passed): the curve whose peak is [`best_window`]'s rate.
+pub fn rolling_rate(successes: &[bool], window: usize) -> Vec<f64> {
+    let window = window.max(1);
+    let mut count = 0usize;
+    (0..successes.len())
+        .map(|k| {
+            count += usize::from(successes[k]);
+            if k >= window {
+                count -= usize::from(successes[k - window]);
+            }
+            count as f64 / (k + 1).min(window) as f64
+        })
+        .collect()
+}
+
 /// One method's Table I row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SuccessRow {
