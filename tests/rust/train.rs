@@ -71,6 +71,13 @@ fn run_on_mock(
     rows_of(&out.join("metrics.csv"))
 }
 
+/// `agent train` with `flags` fails and says `says`.
+fn refused(server: &Server, out: &std::path::Path, flags: &[&str], says: &str) {
+    let out = train_cmd(server, out, flags).stderr(std::process::Stdio::piped()).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(says), "{out:?}");
+}
+
 fn replay_pushed(out: &std::path::Path) -> (usize, u64) {
     let r = agent::replay::Replay::load(&out.join("checkpoint/replay.safetensors"), 3, 2).unwrap();
     (r.len(), r.pushed())
@@ -116,12 +123,7 @@ fn terminal_time_limits_and_n_step_returns_change_the_critic_and_a_radius_bounds
     let near = planned(&["--plan-radius", "0.1"]);
     assert!(near.iter().all(|r| r.mean_plan_deviation <= 0.1 * 2f64.sqrt() + 1e-6), "{near:?}");
     assert!(free.iter().any(|r| r.mean_plan_deviation > 0.2), "{free:?}");
-    let refused = train_cmd(&server, &tmp.join("ou"), &["--plan-radius", "0.1"])
-        .stderr(std::process::Stdio::piped())
-        .output()
-        .unwrap();
-    assert!(!refused.status.success());
-    assert!(String::from_utf8_lossy(&refused.stderr).contains("pass --explore trajopt"), "{refused:?}");
+    refused(&server, &tmp.join("ou"), &["--plan-radius", "0.1"], "pass --explore trajopt");
     std::fs::remove_dir_all(tmp).unwrap();
 }
 
@@ -159,12 +161,7 @@ fn an_unrolled_psi_loss_trains_another_psi() {
     let run: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(tmp.join("three/run.json")).unwrap()).unwrap();
     assert_eq!(run.get("psi_unroll").and_then(|v| v.as_u64()), Some(3), "{run}");
-    let refused = train_cmd(&server, &tmp.join("zero"), &["--psi-unroll", "0"])
-        .stderr(std::process::Stdio::piped())
-        .output()
-        .unwrap();
-    assert!(!refused.status.success());
-    assert!(String::from_utf8_lossy(&refused.stderr).contains("--psi-unroll"), "{refused:?}");
+    refused(&server, &tmp.join("zero"), &["--psi-unroll", "0"], "--psi-unroll");
     std::fs::remove_dir_all(tmp).unwrap();
 }
 
