@@ -174,6 +174,34 @@ impl Dynamics {
     }
 }
 
+/// Steps 1 to `steps − 1` after the rows `starts`, walking with `next` (the row after a row in
+/// its episode, `None` at its end): `gather` makes a step's actions and targets from its rows,
+/// and the mask is 0 once a walk has left its episode (a masked row repeats its last). The
+/// replay ring and recorded episodes both walk this way.
+pub fn unroll_walk(
+    starts: &[usize],
+    steps: usize,
+    next: impl Fn(usize) -> Option<usize>,
+    gather: impl Fn(&[usize]) -> Result<(Tensor, Tensor)>,
+    device: &Device,
+) -> Result<Vec<UnrollStep>> {
+    let mut rows = starts.to_vec();
+    let mut inside = vec![true; rows.len()];
+    let mut out = Vec::with_capacity(steps.saturating_sub(1));
+    for _ in 1..steps {
+        for (row, live) in rows.iter_mut().zip(inside.iter_mut()) {
+            match next(*row).filter(|_| *live) {
+                Some(n) => *row = n,
+                None => *live = false,
+            }
+        }
+        let (a, target) = gather(&rows)?;
+        let mask = inside.iter().map(|&l| l as u8 as f32).collect();
+        out.push(UnrollStep { a, target, mask: Tensor::from_vec(mask, (rows.len(), 1), device)? });
+    }
+    Ok(out)
+}
+
 /// One step of an unrolled Ψ loss after the first ([`Dynamics::unrolled_loss`]), batched.
 #[derive(Debug, Clone)]
 pub struct UnrollStep {

@@ -4,7 +4,7 @@ use candle_core::Tensor;
 use rand::Rng;
 
 use super::{tail_mean, DemoEpisode, PretrainError};
-use crate::dynamics::{Dynamics, UnrollStep};
+use crate::dynamics::{unroll_walk, Dynamics, UnrollStep};
 use crate::nn::rng;
 
 /// How Ψ is fitted to recorded episodes.
@@ -89,26 +89,12 @@ fn unrolled(
     a: &Tensor,
     target: &Tensor,
 ) -> candle_core::Result<Vec<UnrollStep>> {
-    let dev = a.device();
-    let mut rows = idx.to_vec();
-    let mut inside = vec![true; rows.len()];
-    let mut out = Vec::with_capacity(steps.saturating_sub(1));
-    for _ in 1..steps {
-        for (row, live) in rows.iter_mut().zip(inside.iter_mut()) {
-            match next[*row as usize].filter(|_| *live) {
-                Some(n) => *row = n,
-                None => *live = false,
-            }
-        }
-        let at = Tensor::new(rows.as_slice(), dev)?;
-        let mask: Vec<f32> = inside.iter().map(|&l| l as u8 as f32).collect();
-        out.push(UnrollStep {
-            a: a.index_select(&at, 0)?,
-            target: target.index_select(&at, 0)?,
-            mask: Tensor::from_vec(mask, (rows.len(), 1), dev)?,
-        });
-    }
-    Ok(out)
+    let starts: Vec<usize> = idx.iter().map(|&i| i as usize).collect();
+    let gather = |rows: &[usize]| {
+        let at = Tensor::new(rows.iter().map(|&r| r as u32).collect::<Vec<_>>(), a.device())?;
+        Ok((a.index_select(&at, 0)?, target.index_select(&at, 0)?))
+    };
+    unroll_walk(&starts, steps, |r| next[r].map(|n| n as usize), gather, a.device())
 }
 
 #[cfg(test)]

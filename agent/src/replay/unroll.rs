@@ -4,7 +4,7 @@
 use candle_core::{Device, Tensor};
 
 use super::{gather_rows, Replay};
-use crate::dynamics::UnrollStep;
+use crate::dynamics::{unroll_walk, UnrollStep};
 
 impl Replay {
     /// Steps 1 to `steps − 1` after the starts at `idx` ([`Replay::draw_batch`]'s slots): each
@@ -18,28 +18,19 @@ impl Replay {
         latent: usize,
         device: &Device,
     ) -> candle_core::Result<Vec<UnrollStep>> {
-        let (n, s, m) = (idx.len(), self.state, self.action);
+        let (s, m) = (self.state, self.action);
         assert!(latent <= s, "a latent of {latent} in states of {s}");
         let newest = (self.head + self.capacity - 1) % self.capacity;
-        let mut slots = idx.to_vec();
-        let mut inside = vec![true; n];
-        let mut out = Vec::with_capacity(steps.saturating_sub(1));
-        for _ in 1..steps {
-            for (j, live) in slots.iter_mut().zip(inside.iter_mut()) {
-                *live = *live && !self.ends_at(*j) && *j != newest && self.continues(*j);
-                if *live {
-                    *j = (*j + 1) % self.capacity;
-                }
-            }
+        let next = |j: usize| (!self.ends_at(j) && j != newest && self.continues(j)).then(|| (j + 1) % self.capacity);
+        let gather = |slots: &[usize]| {
             let target: Vec<f32> =
                 slots.iter().flat_map(|&j| self.z_next[(j + 1) * s - latent..(j + 1) * s].iter().copied()).collect();
-            out.push(UnrollStep {
-                a: Tensor::from_vec(gather_rows(&self.a, m, &slots), (n, m), device)?,
-                target: Tensor::from_vec(target, (n, latent), device)?,
-                mask: Tensor::from_vec(inside.iter().map(|&l| l as u8 as f32).collect(), (n, 1), device)?,
-            });
-        }
-        Ok(out)
+            Ok((
+                Tensor::from_vec(gather_rows(&self.a, m, slots), (slots.len(), m), device)?,
+                Tensor::from_vec(target, (slots.len(), latent), device)?,
+            ))
+        };
+        unroll_walk(idx, steps, next, gather, device)
     }
 
     /// Whether slot `j` ends its episode, terminated or truncated.
