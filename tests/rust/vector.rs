@@ -89,3 +89,16 @@ fn a_fleet_steps_several_servers_at_once() {
     let twice = fleet.step(vec![(0, action(&[0.0, 0.0])), (0, action(&[0.0, 0.0]))]);
     assert!(twice.is_err(), "a server named twice in one step is refused");
 }
+
+#[test]
+fn a_fleet_with_a_missing_server_fails_in_time() {
+    let a = Server::start(MOCK, &unique_key("fleet-only"), &[]);
+    let config = agent::env::ClientConfig { connect_timeout: std::time::Duration::from_secs(1), ..a.client() };
+    let t0 = std::time::Instant::now();
+    let missing = format!("{}-missing", a.key);
+    let err = agent::env::Fleet::connect(&[a.key.clone(), missing.clone()], config.clone()).err().expect("refused");
+    assert!(matches!(&err, agent::env::EnvError::NotFound { prefix, .. } if *prefix == missing), "{err}");
+    assert!(t0.elapsed() < std::time::Duration::from_secs(15), "took {:?}", t0.elapsed());
+    let bad = agent::env::Fleet::connect(&[a.key.clone(), "rlenv/*".into()], config).err().expect("refused");
+    assert!(matches!(bad, agent::env::EnvError::Config(_)), "{bad}");
+}

@@ -169,14 +169,7 @@ impl AsyncZenohEnv {
     /// Opens a Zenoh session, waits for the server's liveliness token and fetches the spec.
     pub async fn connect(prefix: &str, config: ClientConfig) -> Result<Self, EnvError> {
         let client_id = config.client_id.clone().unwrap_or_else(|| format!("agent-{}", random_hex(12)));
-        if !valid_client_id(&client_id) {
-            return Err(EnvError::Config(format!("client id {client_id:?} must match [A-Za-z0-9_.-]{{1,64}}")));
-        }
-        if prefix.is_empty() || prefix.split('/').any(|c| c.is_empty() || c.contains(['*', '$', '?', '#'])) {
-            return Err(EnvError::Config(format!(
-                "env key {prefix:?} must be non-empty key chunks without wildcards, like rlenv/pendulum (the server's --key)"
-            )));
-        }
+        check_names(prefix, &client_id)?;
         let session = open_session(&config).await?;
         Self::on_session(session, prefix, client_id, config).await
     }
@@ -396,6 +389,19 @@ impl Drop for AsyncZenohEnv {
             renew.abort();
         }
     }
+}
+
+/// Refuses a client id or env key the protocol does not allow, saying what to write instead.
+pub(crate) fn check_names(prefix: &str, client_id: &str) -> Result<(), EnvError> {
+    if !valid_client_id(client_id) {
+        return Err(EnvError::Config(format!("client id {client_id:?} must match [A-Za-z0-9_.-]{{1,64}}")));
+    }
+    if prefix.is_empty() || prefix.split('/').any(|c| c.is_empty() || c.contains(['*', '$', '?', '#'])) {
+        return Err(EnvError::Config(format!(
+            "env key {prefix:?} must be non-empty key chunks without wildcards, like rlenv/pendulum (the server's --key)"
+        )));
+    }
+    Ok(())
 }
 
 /// A Zenoh session as `config` says, with a hint when nothing answers at its endpoints.

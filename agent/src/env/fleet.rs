@@ -8,7 +8,7 @@
 use futures::future::join_all;
 use tokio::runtime::Runtime;
 
-use super::client::AsyncZenohEnv;
+use super::client::{check_names, open_session, random_hex, AsyncZenohEnv};
 use super::{ClientConfig, EnvError, EnvSpec, Reset, StepReply, Value};
 
 /// Env servers stepped together.
@@ -28,8 +28,27 @@ impl Fleet {
             .enable_all()
             .build()
             .map_err(|e| EnvError::Zenoh(format!("cannot start a tokio runtime: {e}")))?;
-        let envs = rt.block_on(join_all(prefixes.iter().map(|p| AsyncZenohEnv::connect(p, config.clone()))));
-        let envs = envs.into_iter().collect::<Result<Vec<_>, _>>()?;
+        // One session for all servers, joined one after another: several Zenoh sessions opened
+        // at once on this small runtime could stall for good, and a fleet must fail, not hang.
+        let client_id = config.client_id.clone().unwrap_or_else(|| format!("agent-{}", random_hex(12)));
+        for prefix in prefixes {
+            check_names(prefix, &client_id)?;
+        }
+        let per_server = config.connect_timeout.saturating_add(config.control_timeout.saturating_mul(2));
+        let envs = rt.block_on(async {
+            let session = tokio::time::timeout(per_server, open_session(&config))
+                .await
+                .map_err(|_| not_found(&prefixes[0], per_server, &config))??;
+            let mut envs = Vec::with_capacity(prefixes.len());
+            for prefix in prefixes {
+                let join = AsyncZenohEnv::on_session(session.clone(), prefix, client_id.clone(), config.clone());
+                let env = tokio::time::timeout(per_server, join)
+                    .await
+                    .map_err(|_| not_found(prefix, per_server, &config))??;
+                envs.push(env);
+            }
+            Ok::<_, EnvError>(envs)
+        })?;
         Ok(Self { envs, rt })
     }
 
@@ -90,4 +109,8 @@ impl Fleet {
         }
         Ok(order.into_iter().map(|i| by_server[i].take().expect("one result per named server")).collect())
     }
+}
+
+fn not_found(prefix: &str, waited: std::time::Duration, config: &ClientConfig) -> EnvError {
+    EnvError::NotFound { prefix: prefix.to_owned(), waited_s: waited.as_secs_f64(), connect: config.connect.clone() }
 }
