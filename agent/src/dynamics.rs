@@ -190,7 +190,7 @@ pub fn unroll_walk(
     let mut out = Vec::with_capacity(steps.saturating_sub(1));
     for _ in 1..steps {
         for (row, live) in rows.iter_mut().zip(inside.iter_mut()) {
-            match next(*row).filter(|_| *live) {
+            match live.then(|| next(*row)).flatten() {
                 Some(n) => *row = n,
                 None => *live = false,
             }

@@ -135,11 +135,7 @@ pub(crate) struct EchoClient {
 
 impl EchoClient {
     pub(crate) fn open(key: &str, connect: &[String]) -> Result<Self, EnvError> {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .map_err(|e| EnvError::Zenoh(format!("cannot start a tokio runtime: {e}")))?;
+        let rt = crate::env::client_runtime()?;
         let cfg = ClientConfig { connect: connect.to_vec(), ..ClientConfig::default() };
         let session = rt.block_on(async { zenoh::open(cfg.zenoh()?).await.map_err(EnvError::from) })?;
         let echo = Self { rt, session, key: key.to_owned() };

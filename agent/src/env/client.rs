@@ -43,6 +43,20 @@ pub fn random_hex(n: usize) -> String {
     (0..n).map(|_| char::from_digit(rng.random_range(0..16), 16).unwrap()).collect()
 }
 
+/// The multi-thread runtime a blocking client drives its Zenoh session on (Zenoh needs one).
+pub(crate) fn client_runtime() -> Result<tokio::runtime::Runtime, EnvError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| EnvError::Zenoh(format!("cannot start a tokio runtime: {e}")))
+}
+
+/// `config`'s client id, or a fresh random one.
+pub(crate) fn client_id(config: &ClientConfig) -> String {
+    config.client_id.clone().unwrap_or_else(|| format!("agent-{}", random_hex(12)))
+}
+
 /// Whether `id` can be a client id (it names a liveliness key chunk).
 pub fn valid_client_id(id: &str) -> bool {
     (1..=64).contains(&id.len()) && id.bytes().all(|b| b.is_ascii_alphanumeric() || b"_.-".contains(&b))
@@ -168,7 +182,7 @@ pub struct AsyncZenohEnv {
 impl AsyncZenohEnv {
     /// Opens a Zenoh session, waits for the server's liveliness token and fetches the spec.
     pub async fn connect(prefix: &str, config: ClientConfig) -> Result<Self, EnvError> {
-        let client_id = config.client_id.clone().unwrap_or_else(|| format!("agent-{}", random_hex(12)));
+        let client_id = client_id(&config);
         check_names(prefix, &client_id)?;
         let session = open_session(&config).await?;
         Self::on_session(session, prefix, client_id, config).await
@@ -469,11 +483,7 @@ pub struct ZenohEnv {
 impl ZenohEnv {
     /// Connects to the env at `prefix` (e.g. `rlenv/pendulum`).
     pub fn connect(prefix: &str, config: ClientConfig) -> Result<Self, EnvError> {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .map_err(|e| EnvError::Zenoh(format!("cannot start a tokio runtime: {e}")))?;
+        let rt = client_runtime()?;
         let inner = rt.block_on(AsyncZenohEnv::connect(prefix, config))?;
         Ok(Self { inner, rt })
     }

@@ -8,7 +8,7 @@
 use futures::future::join_all;
 use tokio::runtime::Runtime;
 
-use super::client::{check_names, open_session, random_hex, AsyncZenohEnv};
+use super::client::{check_names, client_id, client_runtime, open_session, AsyncZenohEnv};
 use super::{ClientConfig, EnvError, EnvSpec, Reset, StepReply, Value};
 
 /// Env servers stepped together.
@@ -23,14 +23,10 @@ impl Fleet {
         if prefixes.is_empty() {
             return Err(EnvError::Usage("a fleet needs at least one env prefix".into()));
         }
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .map_err(|e| EnvError::Zenoh(format!("cannot start a tokio runtime: {e}")))?;
+        let rt = client_runtime()?;
         // One session for all servers, joined one after another: several Zenoh sessions opened
         // at once on this small runtime could stall for good, and a fleet must fail, not hang.
-        let client_id = config.client_id.clone().unwrap_or_else(|| format!("agent-{}", random_hex(12)));
+        let client_id = client_id(&config);
         for prefix in prefixes {
             check_names(prefix, &client_id)?;
         }

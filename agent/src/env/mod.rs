@@ -21,6 +21,7 @@ mod space;
 mod value;
 mod vector;
 
+pub(crate) use client::client_runtime;
 pub use client::{random_hex, valid_client_id, AsyncZenohEnv, Reset, ZenohEnv, MSGPACK};
 pub use config::{ClientConfig, DEFAULT_ENDPOINT, DEFAULT_ZENOH_CONFIG};
 pub use error::{EnvError, ErrorCode, ErrorReply};

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use tokio::runtime::Runtime;
 
-use super::client::{fetch_spec, open_session, random_hex, secs, wait_alive, AsyncZenohEnv, Requester};
+use super::client::{client_id, client_runtime, fetch_spec, open_session, secs, wait_alive, AsyncZenohEnv, Requester};
 use super::{
     AcquireReply, BatchStep, ClientConfig, EnvError, EnvSpec, Reset, StepBatchReply, StepBatchRequest, StepReply,
     Value, PROTOCOL_VERSION,
@@ -29,13 +29,9 @@ pub struct VecEnv {
 impl VecEnv {
     /// Connects to the vectorised server at `prefix` (its instances are `<prefix>/<i>`).
     pub fn connect(prefix: &str, config: ClientConfig) -> Result<Self, EnvError> {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .map_err(|e| EnvError::Zenoh(format!("cannot start a tokio runtime: {e}")))?;
+        let rt = client_runtime()?;
         let prefix = prefix.trim_end_matches('/').to_owned();
-        let client_id = config.client_id.clone().unwrap_or_else(|| format!("agent-{}", random_hex(12)));
+        let client_id = client_id(&config);
         let (envs, batch, spec, sub) = rt.block_on(async {
             let session = open_session(&config).await?;
             let (batch, sub) = Requester::watching(session.clone(), &prefix, config.retries).await?;
