@@ -21,6 +21,9 @@ use candle_core::Device;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     std::env::set_var("RAYON_NUM_THREADS", "1");
     let args: Vec<PathBuf> = std::env::args().skip(1).map(PathBuf::from).collect();
+    if args.len() < 2 {
+        return Err("usage: psi_study PRETRAINED TRAIN_DIR [HELDOUT_DIR...] (see the file's header)".into());
+    }
     let pre = Pretrained::load(&args[0])?;
     let key = pre.cfg.image_key.clone();
     let load = |dir: &PathBuf| -> Result<_, Box<dyn std::error::Error>> {
