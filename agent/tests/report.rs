@@ -300,13 +300,58 @@ fn success_table_matches_hand_counts() {
     assert!(close(h3.mean_pct, 70.0, 1e-9) && close(h3.std_pct, 30.0, 1e-9), "{h3:?}");
     assert_eq!((h3.runs(), h3.episodes_min, h3.episodes_max, h3.short_runs()), (2, 30, 60, 1));
     let md = t.to_markdown();
-    assert!(md.starts_with("| Method | Success rate (± std) | Runs | Episodes | Workspace exits |\n"), "{md}");
-    assert!(md.contains("| ou | 50.0 ± 8.2 % | 3 | 100 | 5.0 |"), "{md}");
-    assert!(md.contains("| h3 | 70.0 ± 30.0 % † | 2 | 30–60 | 1.0 |"), "{md}");
+    assert!(
+        md.starts_with(
+            "| Method | Success rate (± std) | Runs | Episodes | Workspace exits | Policy, last window (± std) | \
+             Welch vs baseline |\n"
+        ),
+        "{md}"
+    );
+    // No evaluation succeeds in these runs; h3 against ou by scipy:
+    // ttest_ind([100, 40], [60, 50, 40], equal_var=False) -> t 0.6547, p 0.6247.
+    assert_eq!(t.baseline.as_deref(), Some("ou"));
+    assert!(md.contains("| ou | 50.0 ± 8.2 % | 3 | 100 | 5.0 | 0.0 ± 0.0 % | — |"), "{md}");
+    assert!(md.contains("| h3 | 70.0 ± 30.0 % † | 2 | 30–60 | 1.0 | 0.0 ± 0.0 % | t = 0.65, p = 0.625 |"), "{md}");
     assert!(md.contains("† h3: 1 of 2 runs have fewer than 50 episodes"), "{md}");
     assert!(md.contains("`explore_success` over any 50 consecutive episodes"), "{md}");
     let text = t.to_text();
     assert!(text.lines().nth(2).is_some_and(|l| l.starts_with("ou ") && l.contains("50.0 ± 8.2 %")), "{text}");
+}
+
+#[test]
+fn the_success_table_tests_each_method_against_ou_and_counts_the_policys_last_window() {
+    let tmp = TempDir::new("welch");
+    // Best-50 rates 72, 66, 66 % for ou and 52, 84, 30 % for h1 (the first n of 50 episodes
+    // succeed); h1's policy succeeds in the last 10, 20 and 30 of its 50 evaluations.
+    let run = |n: usize, policy: usize| -> Vec<Row> {
+        (0..50).map(|k| Row { explore_success: k < n, eval_success: k >= 50 - policy, ..Row::default() }).collect()
+    };
+    for (seed, (ou, h1)) in [(36, 26), (33, 42), (33, 15)].into_iter().enumerate() {
+        write_run(&tmp.0.join("ou").join(format!("seed{seed}")), &run(ou, 0));
+        write_run(&tmp.0.join("trajopt-h1").join(format!("seed{seed}")), &run(h1, 10 * (seed + 1)));
+    }
+    let t = SuccessTable::compute(&load(&tmp.0).expect("load"), &SuccessOptions::default()).expect("table");
+    let h1 = t.rows.iter().find(|r| r.method == "trajopt-h1").expect("row");
+    assert_eq!(h1.policy_last_pct, [20.0, 40.0, 60.0]);
+    // scipy: ttest_ind([52, 84, 30], [72, 66, 66], equal_var=False)
+    //   -> t -0.8014666271582357, p 0.5046476819105024, df 2.0650822190983686
+    let w = h1.vs_baseline.expect("defined");
+    assert!(close(w.t, -0.8014666271582357, 1e-12), "{w:?}");
+    assert!(close(w.p, 0.5046476819105024, 1e-9), "{w:?}");
+    assert!(close(w.dof, 2.0650822190983686, 1e-9), "{w:?}");
+    assert!(t.rows.iter().find(|r| r.method == "ou").expect("row").vs_baseline.is_none());
+    let md = t.to_markdown();
+    assert!(
+        md.contains("| trajopt-h1 | 55.3 ± 22.2 % | 3 | 50 | 0.0 | 40.0 ± 16.3 % | t = -0.80, p = 0.505 |"),
+        "{md}"
+    );
+    // A second pair, by scipy: ttest_ind([50, 54, 22, 84, 58], [40, 80, 38, 50, 52],
+    // equal_var=False) -> t 0.1288647488960562, p 0.9008693866581277; and no spread on either
+    // side leaves t undefined.
+    let w = agent::report::welch(&[50.0, 54.0, 22.0, 84.0, 58.0], &[40.0, 80.0, 38.0, 50.0, 52.0]).expect("defined");
+    assert!(close(w.t, 0.1288647488960562, 1e-12) && close(w.p, 0.9008693866581277, 1e-9), "{w:?}");
+    assert!(agent::report::welch(&[1.0, 1.0], &[2.0, 2.0]).is_none());
+    assert!(agent::report::welch(&[1.0], &[2.0, 3.0]).is_none());
 }
 
 #[test]

@@ -29,7 +29,7 @@ use std::str::FromStr;
 pub use load::{load, read_metrics};
 pub use plot::{plot, render_rgb, PlotOptions};
 pub use returns::{blocks, Block, Diagnostics, ReturnCell, ReturnOptions, ReturnRow, ReturnTable};
-pub use stats::{aggregate, summarize, t_975, SavGol, Summary};
+pub use stats::{aggregate, summarize, t_975, welch, SavGol, Summary, Welch};
 pub use success::{
     best_window, final_returns, rolling_rate, BestWindow, FinalReturn, SuccessOptions, SuccessRow, SuccessTable,
 };

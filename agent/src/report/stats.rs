@@ -161,3 +161,33 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
     }
     x
 }
+
+/// Welch's two-sample t-test of one set of runs against a baseline's (unequal variances).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Welch {
+    /// `(mean − baseline mean) / √(s²/n + s_b²/n_b)`, sample variances (ddof = 1).
+    pub t: f64,
+    /// The Welch–Satterthwaite degrees of freedom.
+    pub dof: f64,
+    /// The two-sided p-value, `2 · P(T_dof > |t|)`.
+    pub p: f64,
+}
+
+/// Welch's t-test of `values` against `baseline` (scipy's `ttest_ind(values, baseline,
+/// equal_var=False)`). `None` with fewer than two values on either side, or when both sides have
+/// no spread (t is then undefined).
+pub fn welch(values: &[f64], baseline: &[f64]) -> Option<Welch> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    let (a, b) = (summarize(values), summarize(baseline));
+    if a.n < 2 || b.n < 2 {
+        return None;
+    }
+    let (va, vb) = (a.std.powi(2) / a.n as f64, b.std.powi(2) / b.n as f64);
+    if va + vb == 0.0 {
+        return None;
+    }
+    let t = (a.mean - b.mean) / (va + vb).sqrt();
+    let dof = (va + vb).powi(2) / (va.powi(2) / (a.n - 1) as f64 + vb.powi(2) / (b.n - 1) as f64);
+    let p = 2.0 * StudentsT::new(0.0, 1.0, dof).ok()?.sf(t.abs());
+    Some(Welch { t, dof, p })
+}

@@ -1,7 +1,7 @@
 //! The paper's Table I: best windowed success rate per run, averaged over runs; and the
 //! final-return summary printed beside it.
 
-use super::{summarize, Column, Experiment, Method, ReportError, SuccessColumn, Summary};
+use super::{summarize, welch, Column, Experiment, Method, ReportError, SuccessColumn, Summary, Welch};
 
 /// How Table I is computed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -87,6 +87,12 @@ pub struct SuccessRow {
     pub episodes_max: usize,
     /// Mean over runs of each run's total workspace exits.
     pub workspace_exits_mean: f64,
+    /// Per run, the deterministic policy's successes over its last `window` evaluations
+    /// (`eval_success`), in percent, in run order.
+    pub policy_last_pct: Vec<f64>,
+    /// Welch's t-test of the runs' best rates against the baseline row's
+    /// ([`SuccessTable::baseline`]); `None` for the baseline itself, or where it is undefined.
+    pub vs_baseline: Option<Welch>,
 }
 
 impl SuccessRow {
@@ -97,6 +103,15 @@ impl SuccessRow {
         let rates: Vec<f64> = best.iter().map(|b| 100.0 * b.rate).collect();
         let lens = method.runs.iter().map(|r| r.episodes.len());
         let exits: Vec<f64> = method.runs.iter().map(|r| r.workspace_exits() as f64).collect();
+        let policy_last_pct = method
+            .runs
+            .iter()
+            .map(|r| {
+                let s = r.successes(SuccessColumn::Eval);
+                let last = &s[s.len().saturating_sub(opts.window)..];
+                100.0 * last.iter().filter(|&&x| x).count() as f64 / last.len().max(1) as f64
+            })
+            .collect();
         SuccessRow {
             method: method.name.clone(),
             mean_pct: mean(&rates),
@@ -104,6 +119,8 @@ impl SuccessRow {
             episodes_min: lens.clone().min().unwrap_or(0),
             episodes_max: lens.max().unwrap_or(0),
             workspace_exits_mean: mean(&exits),
+            policy_last_pct,
+            vs_baseline: None,
             best,
         }
     }
@@ -118,7 +135,12 @@ impl SuccessRow {
         self.best.iter().filter(|b| b.short).count()
     }
 
-    fn cells(&self) -> [String; 5] {
+    /// The runs' best rates, in percent.
+    pub fn rates_pct(&self) -> Vec<f64> {
+        self.best.iter().map(|b| 100.0 * b.rate).collect()
+    }
+
+    fn cells(&self) -> [String; 7] {
         let mark = if self.short_runs() > 0 { " †" } else { "" };
         let episodes = if self.episodes_min == self.episodes_max {
             self.episodes_max.to_string()
@@ -131,6 +153,8 @@ impl SuccessRow {
             self.runs().to_string(),
             episodes,
             format!("{:.1}", self.workspace_exits_mean),
+            format!("{:.1} ± {:.1} %", mean(&self.policy_last_pct), population_std(&self.policy_last_pct)),
+            self.vs_baseline.map_or("—".into(), |w| format!("t = {:.2}, p = {:.3}", w.t, w.p)),
         ]
     }
 }
@@ -142,9 +166,25 @@ pub struct SuccessTable {
     pub options: SuccessOptions,
     /// One row per method, in the experiment's order.
     pub rows: Vec<SuccessRow>,
+    /// The row the others are tested against: the method named `ou`, else the first whose name
+    /// starts with `ou`, else the first row (`None` for an empty table).
+    pub baseline: Option<String>,
 }
 
-const HEADER: [&str; 5] = ["Method", "Success rate (± std)", "Runs", "Episodes", "Workspace exits"];
+const HEADER: [&str; 7] = [
+    "Method",
+    "Success rate (± std)",
+    "Runs",
+    "Episodes",
+    "Workspace exits",
+    "Policy, last window (± std)",
+    "Welch vs baseline",
+];
+
+/// The baseline of [`SuccessTable::baseline`] among `names`.
+fn baseline_of<'a>(names: impl Iterator<Item = &'a str> + Clone) -> Option<&'a str> {
+    names.clone().find(|&n| n == "ou").or_else(|| names.clone().find(|n| n.starts_with("ou"))).or(names.clone().next())
+}
 
 impl SuccessTable {
     /// Table I of `experiment`.
@@ -152,16 +192,25 @@ impl SuccessTable {
         if opts.window == 0 {
             return Err(ReportError::InvalidWindow(0));
         }
-        let rows = experiment.methods.iter().map(|m| SuccessRow::compute(m, opts)).collect();
-        Ok(SuccessTable { options: *opts, rows })
+        let mut rows: Vec<SuccessRow> = experiment.methods.iter().map(|m| SuccessRow::compute(m, opts)).collect();
+        let baseline = baseline_of(rows.iter().map(|r| r.method.as_str())).map(String::from);
+        if let Some(base) = rows.iter().find(|r| Some(&r.method) == baseline.as_ref()).map(SuccessRow::rates_pct) {
+            for r in rows.iter_mut().filter(|r| Some(&r.method) != baseline.as_ref()) {
+                r.vs_baseline = welch(&r.rates_pct(), &base);
+            }
+        }
+        Ok(SuccessTable { options: *opts, rows, baseline })
     }
 
     /// How the rates were computed, one line.
     pub fn note(&self) -> String {
+        let w = self.options.window;
         format!(
-            "Success rate: per run, the highest rate of `{}` over any {} consecutive episodes; mean ± std over runs \
-             (population std, ddof = 0).",
-            self.options.column, self.options.window
+            "Success rate: per run, the highest rate of `{}` over any {w} consecutive episodes; mean ± std over runs \
+             (population std, ddof = 0). Policy: per run, `eval_success` over its last {w} episodes. Welch: \
+             Welch's t-test of the runs' success rates against `{}`'s (two-sided p; sample variances).",
+            self.options.column,
+            self.baseline.as_deref().unwrap_or("—")
         )
     }
 
@@ -186,7 +235,7 @@ impl SuccessTable {
     pub fn to_markdown(&self) -> String {
         let line = |cells: &[String]| format!("| {} |\n", cells.join(" | "));
         let mut s = line(&HEADER.map(String::from));
-        s.push_str("|---|---:|---:|---:|---:|\n");
+        s.push_str("|---|---:|---:|---:|---:|---:|---:|\n");
         for r in &self.rows {
             s.push_str(&line(&r.cells()));
         }
