@@ -62,50 +62,70 @@ def write_safetensors(path: Path, tensors: dict[str, np.ndarray], meta: dict) ->
     path.write_bytes(len(text).to_bytes(8, "little") + text + b"".join(blobs))
 
 
-def failed_checks(soaked, tmp_path: Path, tamper) -> list[str]:
-    """The checks that fail on a copy of the soak's run whose replay buffer `tamper` changed."""
+def checked(soaked, tmp_path: Path, tamper) -> dict[str, soak.Check]:
+    """The checks, by name, of a copy of the soak's run whose replay buffer `tamper` changed."""
     work, _, kills = soaked
     run = tmp_path / "run"
+    shutil.rmtree(run, ignore_errors=True)
     shutil.copytree(work / "run", run)
     path = run / "checkpoint" / "replay.safetensors"
     tensors, meta = soak.read_safetensors(path)
     tensors = {k: v.copy() for k, v in tensors.items()}
     rows = soak.read_rows(run / "metrics.csv")
-    tamper(tensors, rows)
+    recs, _ = soak.load_recordings(work / "record", soak.ENVS["mock"].obs_key)
+    tamper(tensors, rows, recs)
     write_safetensors(path, tensors, meta)
     checks = soak.verify(run, work / "record", soak.ENVS["mock"], len(rows), kills, 1)
-    return [c.what for c in checks if c.ok is False]
+    return {c.what: c for c in checks}
 
 
-def two_whole_episodes(rows: list[dict]) -> tuple[slice, slice]:
-    """Two consecutive whole episodes of the same length, as slices of the buffer."""
+def failed(checks: dict[str, soak.Check]) -> list[str]:
+    return [what for what, c in checks.items() if c.ok is False]
+
+
+def two_whole_episodes(tensors, rows: list[dict], recs) -> tuple[slice, slice]:
+    """Two consecutive whole episodes of the same length whose recordings the servers wrote whole,
+    as slices of the buffer. A kill can cost an episode its recording: such an episode, tampered
+    with, would leave no recording over for the checker to count."""
     ends = [0] + [int(r["env_steps"]) for r in rows]
+    starts = {(rec.obs[0].tobytes(), rec.steps) for rec in recs if rec.complete}
+
+    def recorded(sl: slice) -> bool:
+        return (tensors["z"][sl.start].tobytes(), sl.stop - sl.start) in starts
+
     for i in range(len(rows) - 1):
         a, b = slice(ends[i], ends[i + 1]), slice(ends[i + 1], ends[i + 2])
         whole = "interrupted" not in (rows[i]["termination"], rows[i + 1]["termination"])
-        if whole and a.stop - a.start == b.stop - b.start > 1:
+        if whole and a.stop - a.start == b.stop - b.start > 1 and recorded(a) and recorded(b):
             return a, b
-    raise AssertionError("no two whole episodes of one length")
+    raise AssertionError("no two whole, recorded episodes of one length")
 
 
 def test_the_checker_finds_an_episode_stored_twice(soaked, tmp_path):
-    def duplicate(tensors, rows):
-        first, second = two_whole_episodes(rows)
+    def duplicate(tensors, rows, recs):
+        first, second = two_whole_episodes(tensors, rows, recs)
         for arr in tensors.values():
             arr[second] = arr[first]
 
-    failed = failed_checks(soaked, tmp_path, duplicate)
+    checks = failed(checked(soaked, tmp_path, duplicate))
     # Still true transitions of the mock, each where the one before ended: only the recordings tell.
-    assert "episodes matching an already matched recording" in failed, failed
-    assert "transitions breaking the mock's closed form" not in failed
+    assert "episodes matching an already matched recording" in checks, checks
+    assert "transitions breaking the mock's closed form" not in checks
+
+
+def left_over(checks: dict[str, soak.Check]) -> int:
+    return int(checks["whole recordings left over / evaluation episodes"].value.split(" / ")[0])
 
 
 def test_the_checker_finds_a_corrupted_state(soaked, tmp_path):
-    def corrupt(tensors, rows):
-        first, _ = two_whole_episodes(rows)
+    def corrupt(tensors, rows, recs):
+        first, _ = two_whole_episodes(tensors, rows, recs)
         tensors["z"][first.start + 1, 0] += 0.25
 
-    failed = failed_checks(soaked, tmp_path, corrupt)
-    assert "transitions not starting where the one before ended" in failed, failed
-    assert "transitions breaking the mock's closed form" in failed, failed
-    assert "whole recordings left over / evaluation episodes" in failed, failed
+    untouched = checked(soaked, tmp_path / "untouched", lambda *_: None)
+    checks = checked(soaked, tmp_path / "corrupted", corrupt)
+    assert "transitions not starting where the one before ended" in failed(checks), checks
+    assert "transitions breaking the mock's closed form" in failed(checks), checks
+    # The corrupted episode no longer matches its recording, which is left over: whether that
+    # fails the check depends on how many evaluation recordings the kills cost, the count does not.
+    assert left_over(checks) == left_over(untouched) + 1, (checks, untouched)
