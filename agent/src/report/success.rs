@@ -100,7 +100,6 @@ impl SuccessRow {
     pub fn compute(method: &Method, opts: &SuccessOptions) -> SuccessRow {
         let best: Vec<BestWindow> =
             method.runs.iter().filter_map(|r| best_window(&r.successes(opts.column), opts.window)).collect();
-        let rates: Vec<f64> = best.iter().map(|b| 100.0 * b.rate).collect();
         let lens = method.runs.iter().map(|r| r.episodes.len());
         let exits: Vec<f64> = method.runs.iter().map(|r| r.workspace_exits() as f64).collect();
         let policy_last_pct = method
@@ -112,17 +111,20 @@ impl SuccessRow {
                 100.0 * last.iter().filter(|&&x| x).count() as f64 / last.len().max(1) as f64
             })
             .collect();
-        SuccessRow {
+        let mut row = SuccessRow {
             method: method.name.clone(),
-            mean_pct: mean(&rates),
-            std_pct: population_std(&rates),
+            mean_pct: 0.0,
+            std_pct: 0.0,
             episodes_min: lens.clone().min().unwrap_or(0),
             episodes_max: lens.max().unwrap_or(0),
             workspace_exits_mean: mean(&exits),
             policy_last_pct,
             vs_baseline: None,
             best,
-        }
+        };
+        let rates = row.rates_pct();
+        (row.mean_pct, row.std_pct) = (mean(&rates), population_std(&rates));
+        row
     }
 
     /// Number of runs.
