@@ -463,7 +463,8 @@ mod tests {
         // experiment file's settings must find the same run.
         let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut compared = 0;
-        for file in ["configs/cheetah-pixels.toml", "configs/baxter-table1.toml", "configs/baxter-table1-paper.toml"] {
+        let files = ["cheetah-pixels", "baxter-table1", "baxter-table1-paper", "baxter-table1-paper-lp"];
+        for file in files.map(|f| format!("configs/{f}.toml")) {
             let cfg = ExperimentConfig::load(&repo.join(file)).unwrap();
             for r in cfg.runs() {
                 let dir = RunDir::new(repo.join(&r.dir));

@@ -162,7 +162,9 @@ impl Default for ScpConfig {
     fn default() -> Self {
         Self {
             iterations: 20,
-            trust: 0.5,
+            // From 0.5 (until 2026-12-24) a V∘Ψ nearly linear in the action took the plan to the
+            // region's corners and kept it there: results/baxter/pilot-trust/.
+            trust: 0.05,
             trust_min: 1e-4,
             trust_max: 2.0,
             slack_penalty: 1e3,
@@ -278,6 +280,7 @@ impl Scp {
             let ratio = if predicted > 0.0 { (v - value) / predicted } else { 0.0 };
             let improves = if violation > 0.0 { true } else { ratio >= self.cfg.accept_ratio };
             if feasible_ok && improves {
+                let was_outside = violation > 0.0;
                 if self.cfg.curvature {
                     sigma = curvature(&plan, &candidate, &grad, &g, sigma);
                 }
@@ -289,7 +292,9 @@ impl Scp {
                 if self.cfg.curvature && violation <= 0.0 && gained < small && ratio > 0.5 {
                     break;
                 }
-                if ratio > 0.75 && t == 1.0 {
+                // Outside, the region grows with every whole step that lowers the violation, so
+                // that a small first region still gets back in within the iterations.
+                if (ratio > 0.75 || was_outside) && t == 1.0 {
                     trust = (trust * 2.0).min(self.cfg.trust_max);
                 }
             } else {

@@ -31,6 +31,17 @@ fn a_radius_keeps_the_plan_near_its_start_and_inside_the_box() {
 }
 
 #[test]
+fn the_first_step_goes_to_the_corner_of_the_first_trust_region() {
+    // One iteration from 0 on a linear objective: each action moves Δ = 0.05 its gradient's way.
+    let g = vec![1.0, -2.0, 0.5, -0.1];
+    let cfg = ScpConfig { iterations: 1, trust: 0.05, ..ScpConfig::default() };
+    let out = Scp::new(2, 2, false, cfg).maximise(&mut linear(g), &[0.0; 4], &Limits::actions_only(2)).unwrap();
+    for (x, want) in out.plan.iter().zip([0.05, -0.05, 0.05, -0.05]) {
+        assert!((x - want).abs() < 1e-5, "plan {:?}", out.plan);
+    }
+}
+
+#[test]
 fn a_concave_quadratic_reaches_its_box_constrained_optimum() {
     // max −½ Σ c_i (a_i − t_i)² over [−1, 1]^4; the optimum clips t to the box.
     let (t, c) = ([0.3f32, -0.6, 1.7, -2.0], [1.0f32, 3.0, 0.5, 2.0]);
@@ -38,10 +49,15 @@ fn a_concave_quadratic_reaches_its_box_constrained_optimum() {
         let v = -0.5 * (0..4).map(|i| (c[i] * (x[i] - t[i]).powi(2)) as f64).sum::<f64>();
         Ok((v, (0..4).map(|i| -c[i] * (x[i] - t[i])).collect()))
     };
-    let cfg = ScpConfig { iterations: 60, ..ScpConfig::default() };
-    let out = Scp::new(2, 2, false, cfg).maximise(&mut f, &[0.0; 4], &Limits::actions_only(2)).unwrap();
-    for (x, want) in out.plan.iter().zip([0.3, -0.6, 1.0, -1.0]) {
-        assert!((x - want).abs() < 1e-2, "plan {:?}", out.plan);
+    // Its value, −½ (0.5 · 0.7² + 2 · 1²) = −1.1225, is reached to the stopping rule's tolerance
+    // (2e-3 of |f|) from a large first trust region and from a small one.
+    for (trust, near) in [(0.5, 1e-2), (0.02, 2e-2)] {
+        let cfg = ScpConfig { iterations: 60, trust, ..ScpConfig::default() };
+        let out = Scp::new(2, 2, false, cfg).maximise(&mut f, &[0.0; 4], &Limits::actions_only(2)).unwrap();
+        for (x, want) in out.plan.iter().zip([0.3, -0.6, 1.0, -1.0]) {
+            assert!((x - want).abs() < near, "first Δ {trust}: plan {:?}", out.plan);
+        }
+        assert!(out.value > -1.1225 - 2.5e-3 && out.value <= -1.1225 + 1e-9, "first Δ {trust}: {}", out.value);
     }
 }
 

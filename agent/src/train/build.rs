@@ -174,9 +174,17 @@ fn explorer_of(
         }
         _ => {}
     }
+    let scp = crate::explore::scp::ScpConfig::default();
+    if !(cfg.plan_trust > scp.trust_min && cfg.plan_trust <= scp.trust_max) {
+        return Err(config_err(format!(
+            "--plan-trust must be above {} and at most {}, not {}",
+            scp.trust_min, scp.trust_max, cfg.plan_trust
+        )));
+    }
     let mut trajopt = TrajOptConfig { objective: cfg.objective, ..TrajOptConfig::paper(cfg.horizon, cfg.constrained) };
     trajopt.scp.radius = cfg.plan_radius;
     trajopt.scp.curvature = cfg.plan_curvature;
+    trajopt.scp.trust = cfg.plan_trust;
     trajopt.scp.solver = cfg.plan_qp;
     let explore = ExploreConfig {
         trajopt,

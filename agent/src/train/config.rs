@@ -145,6 +145,13 @@ pub struct RunConfig {
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     #[serde(default = "linear_before_curvature")]
     pub plan_curvature: bool,
+    /// The constrained planner's first trust region Δ (∞-norm, normalised action units): its
+    /// first step, a linear model's, goes to a corner of it, and later steps grow or shrink it
+    /// on the ratio of true to predicted gain (up to 2). Runs before the flag started at 0.5,
+    /// whose plans ended far from π with a critic nearly linear in the action (docs/LEARNER.md).
+    #[arg(long, default_value_t = paper::trajopt().scp.trust, value_name = "D")]
+    #[serde(default = "trust_before_the_flag")]
+    pub plan_trust: f64,
     /// The solver of the constrained planner's QPs: `banded`, an interior point on their banded
     /// normal equations, or `clarabel`, the general solver it is tested against (same optimum,
     /// several times slower per solve).
@@ -287,6 +294,11 @@ fn clarabel_before_banded() -> QpSolver {
     QpSolver::Clarabel
 }
 
+/// The first trust region of a stored run.json without `plan_trust`.
+fn trust_before_the_flag() -> f64 {
+    0.5
+}
+
 /// The planner of a stored run.json without `plan_curvature`: such runs planned with the LP.
 fn linear_before_curvature() -> bool {
     false
@@ -294,6 +306,10 @@ fn linear_before_curvature() -> bool {
 
 /// Settings that may differ between a run and its resumption.
 pub const FREE: [&str; 3] = ["episodes", "out", "checkpoint_every"];
+
+/// Settings only the constrained planner reads: a run that does not plan with it is the same
+/// run whatever they say (an OU run stored before a planner flag existed stays comparable).
+pub const SCP_ONLY: [&str; 4] = ["plan_radius", "plan_curvature", "plan_trust", "plan_qp"];
 
 /// A [`RunConfig`] alone as a command, to parse tables with the flag parser.
 #[derive(clap::Parser)]
@@ -384,12 +400,15 @@ impl RunConfig {
         RunConfig::from_arg_matches(&m).map_err(|e| RunConfigError::Value(e.to_string()))
     }
 
-    /// The settings as stored, without those that may change on resume ([`FREE`]): two runs are
-    /// the same run when these are equal.
+    /// The settings as stored, without those that may change on resume ([`FREE`]) and, unless
+    /// the run plans with the constrained planner, without that planner's ([`SCP_ONLY`]): two
+    /// runs are the same run when these are equal.
     pub fn comparable(&self) -> serde_json::Value {
         let mut v = serde_json::to_value(self).expect("settings serialise");
         let map = v.as_object_mut().expect("an object");
-        FREE.iter().for_each(|k| {
+        let scp = self.explore == ExploreKind::Trajopt && self.constrained;
+        let planner: &[&str] = if scp { &[] } else { &SCP_ONLY };
+        FREE.iter().chain(planner).for_each(|k| {
             map.remove(*k);
         });
         v
@@ -512,6 +531,23 @@ mod tests {
         stored.as_object_mut().unwrap().remove("plan_curvature");
         let back: RunConfig = serde_json::from_value(stored).unwrap();
         assert!(!back.plan_curvature, "an older run resumes with the planner it began with");
+    }
+
+    #[test]
+    fn a_stored_run_without_plan_trust_started_at_half() {
+        let mut stored = serde_json::to_value(RunConfig { plan_trust: 0.05, ..RunConfig::default() }).unwrap();
+        assert_eq!(stored["plan_trust"], 0.05);
+        stored.as_object_mut().unwrap().remove("plan_trust");
+        let back: RunConfig = serde_json::from_value(stored).unwrap();
+        assert_eq!(back.plan_trust, 0.5);
+        assert_eq!(RunConfig::default().plan_trust, 0.05, "new runs start small");
+        // A constrained planner's run that began at 0.5 is another run; an OU run is the same.
+        let trajopt = RunConfig { explore: ExploreKind::Trajopt, constrained: true, ..RunConfig::default() };
+        assert_ne!(RunConfig { plan_trust: 0.5, ..trajopt.clone() }.comparable(), trajopt.comparable());
+        let ou = RunConfig { explore: ExploreKind::Ou, ..RunConfig::default() };
+        assert_eq!(RunConfig { plan_trust: 0.5, plan_curvature: false, ..ou.clone() }.comparable(), ou.comparable());
+        let unconstrained = RunConfig { constrained: false, ..trajopt };
+        assert_eq!(RunConfig { plan_trust: 0.5, ..unconstrained.clone() }.comparable(), unconstrained.comparable());
     }
 
     #[test]
