@@ -463,7 +463,15 @@ mod tests {
         // experiment file's settings must find the same run.
         let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut compared = 0;
-        let files = ["cheetah-pixels", "baxter-table1", "baxter-table1-paper", "baxter-table1-paper-lp"];
+        let files = [
+            "cheetah-pixels",
+            "baxter-table1",
+            "baxter-table1-paper",
+            "baxter-table1-paper-lp",
+            "baxter-table1-paper-pi",
+            "pilot-trust",
+            "pilot-hold",
+        ];
         for file in files.map(|f| format!("configs/{f}.toml")) {
             let cfg = ExperimentConfig::load(&repo.join(file)).unwrap();
             for r in cfg.runs() {

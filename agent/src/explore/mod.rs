@@ -52,6 +52,10 @@ pub struct Proposal {
     pub gain: Option<(f64, f64)>,
     /// Time spent planning.
     pub planning: Duration,
+    /// Whether the plan the planner started from (π unrolled through Ψ) left the constraint
+    /// boxes, so that planning had to correct it and not only explore; `None` for explorers
+    /// that do not check constraints.
+    pub start_outside: Option<bool>,
 }
 
 /// An exploration strategy.

@@ -167,7 +167,13 @@ impl<N: Noise> Explorer for NoiseExplorer<N> {
     }
     fn propose(&mut self, nets: Nets, ctx: &StepContext) -> candle_core::Result<Proposal> {
         let pi = policy(nets, ctx.z)?;
-        Ok(Proposal { action: self.noise.perturb(&pi), policy: pi, gain: None, planning: Duration::ZERO })
+        Ok(Proposal {
+            action: self.noise.perturb(&pi),
+            policy: pi,
+            gain: None,
+            planning: Duration::ZERO,
+            start_outside: None,
+        })
     }
     fn state(&self) -> serde_json::Value {
         self.noise.state()

@@ -459,6 +459,16 @@ fn standing_still(limits: &Limits, len: usize) -> Vec<f32> {
     (0..len).map(|j| ((-limits.scale.centre[j % n] / limits.scale.half[j % n]).clamp(-1.0, 1.0)) as f32).collect()
 }
 
+/// `plan`'s longest prefix whose points stay in the boxes, standing still after it (a point in
+/// the boxes stays there); where even the first point is outside, that first action backed off
+/// toward standing still. `None` if standing still is infeasible too (a pose already outside).
+pub(crate) fn hold(plan: &[f32], limits: &Limits) -> Option<Vec<f32>> {
+    let n = limits.q0.len();
+    let still = standing_still(limits, plan.len());
+    let held = |k: usize| -> Vec<f32> { plan[..k * n].iter().chain(&still[k * n..]).copied().collect() };
+    (1..plan.len() / n).rev().map(held).find(|p| limits.violation(p) == 0.0).or_else(|| back_off(&held(1), limits))
+}
+
 /// The first feasible plan on the way from `plan` to standing still (every env delta 0),
 /// halving the distance each time; `None` if even standing still is infeasible.
 fn back_off(plan: &[f32], limits: &Limits) -> Option<Vec<f32>> {

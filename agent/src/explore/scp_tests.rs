@@ -194,3 +194,34 @@ fn with_curvature_a_concave_objective_reaches_its_optimum_and_stops_there() {
     assert!(out.value >= lin.value - 1e-6, "curved {} vs linear {}", out.value, lin.value);
     assert!(curved.solves < linear_model.solves);
 }
+
+#[test]
+fn holding_keeps_the_feasible_part_of_pis_plan_and_stands_still_after_it() {
+    // x = q1 + q2 with x ≤ 0.15; actions 0.4 move each joint 0.04, so x rises 0.08 a step.
+    // From q = 0 the second point (0.16) is outside: π's first action is kept, then standing
+    // still. From q1 = 0.12 the first point (0.20) is already outside: the first action is
+    // halved until it lands inside (0.2 → 0.16, 0.1 → 0.14), then standing still.
+    for (q0, first) in [(0.0, 0.4f32), (0.12, 0.1)] {
+        let limits = Limits {
+            q0: vec![q0, 0.0],
+            scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
+            joint_lower: vec![-5.0; 2],
+            joint_upper: vec![5.0; 2],
+            ee: Some(EeLimit {
+                lower: [-1.0, -1.0, -1.0],
+                upper: [0.15, 1.0, 1.0],
+                fk: Box::new(|q: &[f64]| ([q[0] + q[1], q[1], 0.0], vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0])),
+            }),
+        };
+        let mut want = vec![0.0f32; 8];
+        want[..2].copy_from_slice(&[first, first]);
+        let held = hold(&[0.4; 8], &limits).expect("standing still is feasible");
+        for (x, w) in held.iter().zip(&want) {
+            assert!((x - w).abs() < 1e-6, "q0 {q0}: plan {held:?}, want {want:?}");
+        }
+    }
+    // Where standing still is outside too, there is nothing to hold.
+    let mut limits = one_joint_near_its_limit();
+    limits.q0 = vec![1.01];
+    assert_eq!(hold(&[1.0; 3], &limits), None);
+}

@@ -9,11 +9,12 @@ use candle_core::Result;
 
 use super::ascent::{self, AscentConfig};
 use super::objective::{Objective, Problem, Weights};
-use super::scp::{EeLimit, Limits, Scp, ScpConfig};
+use super::scp::{self, EeLimit, Limits, Scp, ScpConfig};
 use super::{policy, Explorer, Nets, Proposal, StepContext};
 use crate::action::ActionScale;
 use crate::env::EnvSpec;
 use crate::kinematics::{ConstraintError, EeBox, JointBox};
+use crate::safety::{FilterError, SafetyFilter};
 
 /// Why a trajectory optimiser could not be set up for an env.
 #[derive(Debug, thiserror::Error)]
@@ -24,6 +25,31 @@ pub enum TrajOptError {
     /// The env does not fit the method.
     #[error("trajectory optimisation: {0}")]
     Spec(String),
+    /// The safety filter that projects π's plan into the boxes cannot be built for this env.
+    #[error(transparent)]
+    Filter(#[from] FilterError),
+}
+
+/// Where the constrained planner starts when π's plan leaves the boxes (not in the paper, whose
+/// planner has no boxes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PlanStart {
+    /// From π's plan itself: the first iterations bring the whole plan back in, the executed
+    /// first action included, even where only a late point was outside.
+    Pi,
+    /// From π's plan up to its first point outside, standing still from there (where even the
+    /// first point is outside, that first action backed off toward standing still).
+    Hold,
+    /// Each of π's actions in turn through the safety filter (the nearest action whose target
+    /// stays in the boxes, from where the ones before it lead): π's first action whenever it is
+    /// safe, and otherwise the safe action nearest to it, as the filter gives OU.
+    Project,
+}
+
+/// The start of a stored config without one: such planners started from π's plan.
+pub fn pi_before_the_flag() -> PlanStart {
+    PlanStart::Pi
 }
 
 /// Settings of trajectory-optimised exploration.
@@ -48,6 +74,9 @@ pub struct TrajOptConfig {
     /// Evaluate the objective with the allocation-free hand-written path (`fast`) instead of
     /// candle's autograd (the reference it is tested against); same numbers, several times faster.
     pub fast: bool,
+    /// Where the constrained planner starts when π's plan leaves the boxes.
+    #[serde(default = "pi_before_the_flag")]
+    pub start: PlanStart,
 }
 
 impl TrajOptConfig {
@@ -62,6 +91,10 @@ impl TrajOptConfig {
             scp: ScpConfig::default(),
             warm_start: false,
             fast: true,
+            // From π's plan itself (until 2026-12-24), a late point outside moved the executed
+            // first action too; π's 4-action plans at H = 3 left the twin's box at 88-94 % of
+            // steps (results/baxter/pilot-hold/).
+            start: PlanStart::Project,
         }
     }
 }
@@ -76,6 +109,10 @@ pub struct TrajOpt {
     scp: Option<Scp>,
     fast: Option<super::fast::FastProblem<f32>>,
     last_plan: Option<Vec<f32>>,
+    /// Projects π's plan into the boxes (`PlanStart::Project` with a joint box only).
+    filter: Option<SafetyFilter>,
+    /// Whether the last constrained plan's start left the boxes.
+    start_outside: Option<bool>,
 }
 
 impl TrajOpt {
@@ -97,7 +134,11 @@ impl TrajOpt {
         }
         let ee = if joints.is_some() { EeBox::from_spec(spec)? } else { None };
         let name = if cfg.constrained { "trajopt-constrained" } else { "trajopt" }.to_owned();
-        Ok(Self { cfg, name, joints, ee, scale, scp: None, fast: None, last_plan: None })
+        let filter = match joints.is_some() && cfg.start == PlanStart::Project {
+            true => SafetyFilter::from_spec(spec)?,
+            false => None,
+        };
+        Ok(Self { cfg, name, joints, ee, scale, scp: None, fast: None, last_plan: None, filter, start_outside: None })
     }
 
     /// The limits of a plan starting at `joints` (normalised-action box only without a joint box).
@@ -175,6 +216,7 @@ impl TrajOpt {
         };
         let out = if self.cfg.constrained {
             let limits = self.limits(ctx.joints);
+            let start = self.repaired(start, &limits);
             let steps = self.cfg.horizon + 1;
             let scp = self.scp.get_or_insert_with(|| Scp::new(m, steps, limits.ee.is_some(), self.cfg.scp));
             scp.maximise(&mut f, &start, &limits)?
@@ -185,6 +227,33 @@ impl TrajOpt {
         self.last_plan = Some(out.plan.clone());
         Ok(out)
     }
+
+    /// The start plan (clipped to the action box), repaired as `cfg.start` says where it leaves
+    /// the boxes; records whether it did.
+    fn repaired(&mut self, start: Vec<f32>, limits: &Limits) -> Vec<f32> {
+        let clipped: Vec<f32> = start.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
+        let outside = limits.violation(&clipped) > 0.0;
+        self.start_outside = Some(outside);
+        match (outside, self.cfg.start, self.filter.as_mut()) {
+            (true, PlanStart::Hold, _) => scp::hold(&clipped, limits).unwrap_or(clipped),
+            (true, PlanStart::Project, Some(filter)) => project(&clipped, limits, filter),
+            _ => clipped,
+        }
+    }
+}
+
+/// Each action of `plan` in turn replaced by the safety filter's (the nearest whose target stays
+/// in the boxes, from the point the ones before it reach).
+fn project(plan: &[f32], limits: &Limits, filter: &mut SafetyFilter) -> Vec<f32> {
+    let n = limits.q0.len();
+    let mut q = limits.q0.clone();
+    let mut out = Vec::with_capacity(plan.len());
+    for a in plan.chunks_exact(n) {
+        let safe = filter.filter(&q, &limits.scale.to_env(a)).action;
+        q.iter_mut().zip(&safe).for_each(|(q, d)| *q += d);
+        out.extend(limits.scale.normalise(&safe).into_iter().map(|v| v.clamp(-1.0, 1.0)));
+    }
+    out
 }
 
 impl Explorer for TrajOpt {
@@ -193,6 +262,7 @@ impl Explorer for TrajOpt {
     }
     fn reset(&mut self) {
         self.last_plan = None;
+        self.start_outside = None;
     }
     fn propose(&mut self, nets: Nets, ctx: &StepContext) -> Result<Proposal> {
         let t0 = Instant::now();
@@ -204,6 +274,38 @@ impl Explorer for TrajOpt {
             policy: pi,
             gain: Some((out.start_value, out.value)),
             planning: t0.elapsed(),
+            start_outside: self.start_outside.take(),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn projecting_keeps_each_action_nearest_to_pis_that_stays_in_the_box() {
+        // Two joints, deltas up to 0.1 per step, joint 0 at 0.95 of its limit 1.0. π's plan
+        // pushes joint 0 up twice, then both down. The filter clips joint 0 at its limit (0.05,
+        // then nothing left) and keeps joint 1 as π asked, and the last action, now safe, whole.
+        let limits = Limits {
+            q0: vec![0.95, 0.0],
+            scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
+            joint_lower: vec![-1.0; 2],
+            joint_upper: vec![1.0; 2],
+            ee: None,
+        };
+        let joints =
+            JointBox { obs_key: "q".into(), lower: vec![-1.0; 2], upper: vec![1.0; 2], action_integrates: true };
+        let mut filter = SafetyFilter::new(vec![-0.1; 2], vec![0.1; 2], joints, None).unwrap();
+        let plan = [1.0, 0.8, 0.2, 0.8, -0.5, -0.5];
+        let out = project(&plan, &limits, &mut filter);
+        for (x, want) in out.iter().zip([0.5, 0.8, 0.0, 0.8, -0.5, -0.5]) {
+            assert!((x - want).abs() < 1e-4, "projected {out:?}");
+        }
+        assert!(limits.violation(&out) <= 0.0, "projected {out:?}");
+        // Holding the same plan backs the first action off along itself, joint 1 included.
+        let held = scp::hold(&plan, &limits).unwrap();
+        assert!(held[1] < 0.5 && held[2..].iter().all(|&a| a == 0.0), "held {held:?}");
     }
 }

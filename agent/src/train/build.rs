@@ -186,6 +186,7 @@ fn explorer_of(
     trajopt.scp.curvature = cfg.plan_curvature;
     trajopt.scp.trust = cfg.plan_trust;
     trajopt.scp.solver = cfg.plan_qp;
+    trajopt.start = cfg.plan_start;
     let explore = ExploreConfig {
         trajopt,
         sigma: cfg.sigma,

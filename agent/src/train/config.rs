@@ -19,13 +19,14 @@ use clap::{CommandFactory, FromArgMatches};
 
 use crate::ddpg::CriticKind;
 use crate::explore::scp::QpSolver;
+use crate::explore::trajopt::{pi_before_the_flag, PlanStart};
 use crate::explore::{ExploreKind, Objective};
 
 /// Every setting of a training run (see the module's docs). A key missing from a stored
 /// `run.json` (a setting added since the run began) reads as its default, except `ou_dt`, which
 /// reads as 1.0, the value runs had before the flag and its 0.01 default, `plan_curvature`,
-/// which reads as false (the planner runs had before it), and `plan_qp`, which reads as
-/// `clarabel`.
+/// which reads as false (the planner runs had before it), `plan_qp`, which reads as
+/// `clarabel`, `plan_trust`, which reads as 0.5, and `plan_start`, which reads as `pi`.
 #[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct RunConfig {
@@ -158,6 +159,14 @@ pub struct RunConfig {
     #[arg(long, value_enum, default_value_t = paper::trajopt().scp.solver)]
     #[serde(default = "clarabel_before_banded")]
     pub plan_qp: QpSolver,
+    /// Where the constrained planner starts when π's plan leaves the boxes: `project` passes
+    /// each of π's actions in turn through the safety filter, so π's first action is executed
+    /// whenever it is safe and otherwise the safe action nearest to it; `hold` keeps π's plan up
+    /// to its first point outside and stands still from there; `pi` starts from π's plan itself,
+    /// and bringing it back in moves the first action too (runs before the flag; docs/LEARNER.md).
+    #[arg(long, value_enum, default_value_t = paper::trajopt().start)]
+    #[serde(default = "pi_before_the_flag")]
+    pub plan_start: PlanStart,
     /// Episodes to train in all (a resumed run stops at the same total).
     #[arg(long, default_value_t = 10)]
     pub episodes: u64,
@@ -309,7 +318,7 @@ pub const FREE: [&str; 3] = ["episodes", "out", "checkpoint_every"];
 
 /// Settings only the constrained planner reads: a run that does not plan with it is the same
 /// run whatever they say (an OU run stored before a planner flag existed stays comparable).
-pub const SCP_ONLY: [&str; 4] = ["plan_radius", "plan_curvature", "plan_trust", "plan_qp"];
+pub const SCP_ONLY: [&str; 5] = ["plan_radius", "plan_curvature", "plan_trust", "plan_qp", "plan_start"];
 
 /// A [`RunConfig`] alone as a command, to parse tables with the flag parser.
 #[derive(clap::Parser)]
@@ -557,5 +566,18 @@ mod tests {
         stored.as_object_mut().unwrap().remove("plan_qp");
         let back: RunConfig = serde_json::from_value(stored).unwrap();
         assert_eq!(back.plan_qp, QpSolver::Clarabel, "an older run resumes with the solver it began with");
+    }
+
+    #[test]
+    fn a_stored_run_without_plan_start_started_from_pi() {
+        let mut stored = serde_json::to_value(RunConfig::default()).unwrap();
+        assert_eq!(RunConfig::default().plan_start, PlanStart::Project);
+        stored.as_object_mut().unwrap().remove("plan_start");
+        let back: RunConfig = serde_json::from_value(stored).unwrap();
+        assert_eq!(back.plan_start, PlanStart::Pi);
+        let trajopt = RunConfig { explore: ExploreKind::Trajopt, constrained: true, ..RunConfig::default() };
+        assert_ne!(RunConfig { plan_start: PlanStart::Pi, ..trajopt.clone() }.comparable(), trajopt.comparable());
+        let ou = RunConfig { plan_start: PlanStart::Pi, ..RunConfig::default() };
+        assert_eq!(ou.comparable(), RunConfig::default().comparable());
     }
 }

@@ -113,15 +113,39 @@ pub struct EpisodeMetrics {
     /// latent) on the same episode: the baseline a useful Ψ beats. NaN in files that predate it.
     #[serde(default = "not_recorded")]
     pub psi_error_still: f64,
+    /// The share of the episode's steps at which the constrained planner's start plan (π
+    /// unrolled through Ψ) left the boxes; NaN for explorers that do not check, and in files
+    /// that predate it.
+    #[serde(default = "not_recorded")]
+    pub plan_start_outside: f64,
+    /// `mean_plan_deviation` over only the steps whose start plan was inside the boxes: how far
+    /// exploring, not correcting, moved the action. NaN where no step qualifies.
+    #[serde(default = "not_recorded")]
+    pub plan_deviation_inside: f64,
 }
 
 fn not_recorded() -> f64 {
     f64::NAN
 }
 
+/// An episode's mean deviation from π, the share of steps whose start plan left the boxes
+/// (NaN when the explorer does not check), and the mean deviation over the steps that started
+/// inside (NaN when none did).
+fn deviation_stats(steps: &[(f64, Option<bool>)]) -> (f64, f64, f64) {
+    let mean = |d: &[f64]| if d.is_empty() { f64::NAN } else { d.iter().sum::<f64>() / d.len() as f64 };
+    let all: Vec<f64> = steps.iter().map(|s| s.0).collect();
+    let checked: Vec<bool> = steps.iter().filter_map(|s| s.1).collect();
+    let inside: Vec<f64> = steps.iter().filter(|s| s.1 == Some(false)).map(|s| s.0).collect();
+    let share = match checked.is_empty() {
+        true => f64::NAN,
+        false => checked.iter().filter(|&&o| o).count() as f64 / checked.len() as f64,
+    };
+    (if all.is_empty() { 0.0 } else { mean(&all) }, share, mean(&inside))
+}
+
 impl EpisodeMetrics {
     /// The CSV's columns, in order (a test holds them to the fields).
-    pub const COLUMNS: [&'static str; 20] = [
+    pub const COLUMNS: [&'static str; 22] = [
         "episode",
         "env_steps",
         "explore_return",
@@ -142,9 +166,12 @@ impl EpisodeMetrics {
         "wall_time",
         "violation",
         "psi_error_still",
+        "plan_start_outside",
+        "plan_deviation_inside",
     ];
     /// Columns a file written before they existed may lack; they read as their defaults.
-    pub const OPTIONAL: [&'static str; 2] = ["violation", "psi_error_still"];
+    pub const OPTIONAL: [&'static str; 4] =
+        ["violation", "psi_error_still", "plan_start_outside", "plan_deviation_inside"];
 }
 
 /// Counters that continue across checkpoints.
@@ -232,8 +259,9 @@ impl Trainer {
         // `None`: a restarted server took the episode with it (see `reconnect`).
         let last: Option<StepReply> = loop {
             let z = stack.state().to_vec();
-            let (action, deviation) = timed(&mut m.time_plan, || self.act(&z, &obs, &mut m.filter_interventions))?;
-            deviations.push(deviation);
+            let (action, deviation, outside) =
+                timed(&mut m.time_plan, || self.act(&z, &obs, &mut m.filter_interventions))?;
+            deviations.push((deviation, outside));
             let Some(step) = timed(&mut m.time_env, || self.step_env(&self.wire(&action)))? else {
                 if let Some(cut) = episode.last_mut() {
                     cut.truncated = true;
@@ -259,7 +287,7 @@ impl Trainer {
             }
             obs = step.obs;
         };
-        m.mean_plan_deviation = deviations.iter().sum::<f64>() / deviations.len().max(1) as f64;
+        (m.mean_plan_deviation, m.plan_start_outside, m.plan_deviation_inside) = deviation_stats(&deviations);
         m.psi_loss = match per_step {
             Some(_) => psi_total / updates.max(1) as f64,
             None => f64::NAN, // set by `finish` after the episode's training
@@ -268,8 +296,13 @@ impl Trainer {
     }
 
     /// The explorer's action at state `z` (normalised units), through the safety filter when
-    /// there is one, and its distance from π(z).
-    fn act(&mut self, z: &[f32], obs: &Value, interventions: &mut u64) -> Result<(Vec<f32>, f64), TrainError> {
+    /// there is one, its distance from π(z), and whether the planner's start plan left the boxes.
+    fn act(
+        &mut self,
+        z: &[f32],
+        obs: &Value,
+        interventions: &mut u64,
+    ) -> Result<(Vec<f32>, f64, Option<bool>), TrainError> {
         let joints = self.joints(obs);
         let ctx = StepContext { z, joints: joints.as_deref() };
         let prop = self.explorer.propose(Nets { ddpg: &self.ddpg, psi: &self.psi }, &ctx)?;
@@ -280,7 +313,7 @@ impl Trainer {
             *interventions += out.intervened as u64;
             action = self.normalised(&out.action);
         }
-        Ok((action, deviation))
+        Ok((action, deviation, prop.start_outside))
     }
 
     /// After an episode's last step: its Ψ error, the buffer (whole episodes only, so a run
@@ -473,7 +506,18 @@ fn timed<T>(slot: &mut f64, f: impl FnOnce() -> T) -> T {
 
 #[cfg(test)]
 mod tests {
-    use super::EpisodeMetrics;
+    use super::{deviation_stats, EpisodeMetrics};
+
+    #[test]
+    fn deviation_stats_split_the_steps_that_started_outside() {
+        let (mean, share, inside) = deviation_stats(&[(1.0, Some(true)), (0.5, Some(false)), (0.3, Some(false))]);
+        assert!((mean - 0.6).abs() < 1e-12 && (share - 1.0 / 3.0).abs() < 1e-12 && (inside - 0.4).abs() < 1e-12);
+        let (mean, share, inside) = deviation_stats(&[(0.2, None), (0.4, None)]);
+        assert!((mean - 0.3).abs() < 1e-12 && share.is_nan() && inside.is_nan());
+        let (mean, share, inside) = deviation_stats(&[(0.7, Some(true))]);
+        assert!((mean - 0.7).abs() < 1e-12 && share == 1.0 && inside.is_nan());
+        assert_eq!(deviation_stats(&[]).0, 0.0);
+    }
 
     #[test]
     fn the_column_list_is_the_fields_in_order() {
