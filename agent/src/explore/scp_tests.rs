@@ -122,26 +122,31 @@ fn a_cartesian_box_on_a_linear_arm_is_respected_exactly() {
     assert!((out.value - 1.5).abs() < 1e-3, "value {}", out.value);
 }
 
+/// Two joints with deltas up to 0.1 per step, joint 0 at `q0`, and a hand at x = q1 + q2 whose
+/// box ends at x = 0.15.
+fn summing_arm(q0: f64) -> Limits {
+    Limits {
+        q0: vec![q0, 0.0],
+        scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
+        joint_lower: vec![-5.0; 2],
+        joint_upper: vec![5.0; 2],
+        ee: Some(EeLimit {
+            lower: [-1.0, -1.0, -1.0],
+            upper: [0.15, 1.0, 1.0],
+            fk: Box::new(|q: &[f64]| ([q[0] + q[1], q[1], 0.0], vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0])),
+        }),
+    }
+}
+
 #[test]
 fn a_steep_objective_does_not_buy_its_way_out_of_the_box() {
     // A trained critic's gradients are large: 1e5 per normalised unit here, against the slack
     // cost of 1e3 per metre. The box must still hold, from a feasible start and from π's
     // infeasible plan alike (training found plans 2 cm below the twin's box before this test).
-    let arm = || EeLimit {
-        lower: [-1.0, -1.0, -1.0],
-        upper: [0.15, 1.0, 1.0],
-        fk: Box::new(|q: &[f64]| ([q[0] + q[1], q[1], 0.0], vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0])),
-    };
     // The twin lets the measured hand settle up to 1 cm outside the box without ending the
     // episode, so plans also start from outside (x = 0.16 > 0.15).
     for (q0, start) in [(0.0, [0.0f32; 6]), (0.0, [1.0; 6]), (0.16, [1.0; 6]), (0.16, [0.0; 6])] {
-        let limits = Limits {
-            q0: vec![q0, 0.0],
-            scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
-            joint_lower: vec![-5.0; 2],
-            joint_upper: vec![5.0; 2],
-            ee: Some(arm()),
-        };
+        let limits = summing_arm(q0);
         let mut scp = Scp::new(2, 3, true, ScpConfig::default());
         let out = scp.maximise(&mut linear(vec![1e5; 6]), &start, &limits).unwrap();
         assert!(limits.violation(&out.plan) <= 1e-9, "q0 {q0}, from {start:?}: plan {:?} leaves the box", out.plan);
@@ -154,17 +159,7 @@ fn a_steep_objective_does_not_buy_its_way_out_of_the_box() {
 fn from_a_pose_outside_the_box_the_plan_heads_back_in_even_without_iterations() {
     // The twin lets the hand settle just outside after a target on the boundary; standing
     // still is then infeasible too, so backing off toward it cannot help.
-    let limits = Limits {
-        q0: vec![0.16, 0.0],
-        scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
-        joint_lower: vec![-5.0; 2],
-        joint_upper: vec![5.0; 2],
-        ee: Some(EeLimit {
-            lower: [-1.0, -1.0, -1.0],
-            upper: [0.15, 1.0, 1.0],
-            fk: Box::new(|q: &[f64]| ([q[0] + q[1], q[1], 0.0], vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0])),
-        }),
-    };
+    let limits = summing_arm(0.16);
     let cfg = ScpConfig { iterations: 0, ..ScpConfig::default() };
     let out = Scp::new(2, 3, true, cfg).maximise(&mut linear(vec![1e5; 6]), &[1.0; 6], &limits).unwrap();
     assert!(limits.violation(&out.plan) <= 1e-9, "plan {:?} stays outside", out.plan);
@@ -197,22 +192,12 @@ fn with_curvature_a_concave_objective_reaches_its_optimum_and_stops_there() {
 
 #[test]
 fn holding_keeps_the_feasible_part_of_pis_plan_and_stands_still_after_it() {
-    // x = q1 + q2 with x ≤ 0.15; actions 0.4 move each joint 0.04, so x rises 0.08 a step.
+    // Actions 0.4 move each joint 0.04, so x rises 0.08 a step.
     // From q = 0 the second point (0.16) is outside: π's first action is kept, then standing
     // still. From q1 = 0.12 the first point (0.20) is already outside: the first action is
     // halved until it lands inside (0.2 → 0.16, 0.1 → 0.14), then standing still.
     for (q0, first) in [(0.0, 0.4f32), (0.12, 0.1)] {
-        let limits = Limits {
-            q0: vec![q0, 0.0],
-            scale: ActionScale { centre: vec![0.0, 0.0], half: vec![0.1, 0.1] },
-            joint_lower: vec![-5.0; 2],
-            joint_upper: vec![5.0; 2],
-            ee: Some(EeLimit {
-                lower: [-1.0, -1.0, -1.0],
-                upper: [0.15, 1.0, 1.0],
-                fk: Box::new(|q: &[f64]| ([q[0] + q[1], q[1], 0.0], vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0])),
-            }),
-        };
+        let limits = summing_arm(q0);
         let mut want = vec![0.0f32; 8];
         want[..2].copy_from_slice(&[first, first]);
         let held = hold(&[0.4; 8], &limits).expect("standing still is feasible");
