@@ -2,11 +2,9 @@
 //! own weights, chained through Eq. 4's rotation and masked past an episode's end; its
 //! gradient against central differences of that f64 reference; and one step being Eq. 5.
 
-mod common;
-
+use crate::common::*;
 use agent::dynamics::{Dynamics, DynamicsConfig, UnrollStep};
 use candle_core::Tensor;
-use common::*;
 
 /// Ψ̄ 3 → 3 hidden → 1 on a stack of two 1-D latents and a 1-D action, filled by `fill`.
 fn small_psi() -> Dynamics {

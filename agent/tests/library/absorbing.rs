@@ -1,11 +1,9 @@
 //! The critic's target when an episode ends in an absorbing state: `success_absorbing` and
 //! `exit_absorbing` (docs/LEARNER.md), worked out by hand on the small networks of
-//! `agent/tests/numerics.rs`.
+//! `agent/tests/library/numerics.rs`.
 
-mod common;
-
+use crate::common::*;
 use agent::ddpg::{Batch, CriticKind, Ddpg, DdpgConfig};
-use common::*;
 
 /// With `success_absorbing` a terminal success (r > 0) is worth r / (1 − γ), by hand 0.8 / 0.1
 /// = 8 at γ 0.9; an exit (r < 0) and a non-terminal transition keep the plain target; n-step

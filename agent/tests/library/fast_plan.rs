@@ -3,7 +3,7 @@
 //! gradient against finite differences in f64.
 //!
 //! The timing table (candle vs fast, H = 1, 3, 10, 20) is a benchmark, not a test: `cargo test
-//! --release --test fast_plan -- --ignored --nocapture` prints it; `agent bench plan` times the
+//! --release --test library fast_plan -- --ignored --nocapture` prints it; `agent bench plan` times the
 //! whole planner.
 
 use std::collections::HashMap;

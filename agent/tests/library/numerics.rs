@@ -11,8 +11,7 @@ use agent::embedding::{EmbeddingConfig, Tcn};
 use agent::nn::Params;
 use candle_core::Tensor;
 
-mod common;
-use common::*;
+use crate::common::*;
 
 // The reference (numpy), for the DDPG and Ψ losses:
 //

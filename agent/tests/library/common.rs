@@ -1,6 +1,6 @@
 //! What the numerics tests share: small networks filled as the numpy references fill them
-//! (`agent/tests/numerics.rs` gives the references), tensors from rows, and tolerances.
-#![allow(dead_code)] // each test crate uses some of these
+//! (`agent/tests/library/numerics.rs` gives the references), tensors from rows, and tolerances.
+#![allow(dead_code)] // each module uses some of these
 
 use std::collections::HashMap;
 

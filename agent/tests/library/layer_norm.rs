@@ -2,12 +2,10 @@
 //! hand, the critic's value recomputed in f64 from its weights, and the gradient through the
 //! normalisation against central differences.
 
-mod common;
-
+use crate::common::*;
 use agent::ddpg::{CriticKind, Ddpg, DdpgConfig};
 use agent::nn::{layer_norm, LAYER_NORM_EPS};
 use candle_core::Tensor;
-use common::*;
 
 /// Row [1, 2, 3, 4]: mean 2.5, biased variance (2.25 + 0.25 + 0.25 + 2.25) / 4 = 1.25. Row
 /// [0, 0, 0, 1]: mean 0.25, variance (3 · 0.0625 + 0.5625) / 4 = 0.1875.
