@@ -56,6 +56,9 @@ pub struct Proposal {
     /// boxes, so that planning had to correct it and not only explore; `None` for explorers
     /// that do not check constraints.
     pub start_outside: Option<bool>,
+    /// Where the start plan left the boxes, how far repairing it moved its first action: the
+    /// part of ‖a_plan − π(z)‖ that correcting π made before planning; `None` elsewhere.
+    pub start_shift: Option<f64>,
 }
 
 /// An exploration strategy.

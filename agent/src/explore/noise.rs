@@ -173,6 +173,7 @@ impl<N: Noise> Explorer for NoiseExplorer<N> {
             gain: None,
             planning: Duration::ZERO,
             start_outside: None,
+            start_shift: None,
         })
     }
     fn state(&self) -> serde_json::Value {

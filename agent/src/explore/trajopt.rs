@@ -113,6 +113,8 @@ pub struct TrajOpt {
     filter: Option<SafetyFilter>,
     /// Whether the last constrained plan's start left the boxes.
     start_outside: Option<bool>,
+    /// How far the last repair moved the start's first action (where it left the boxes).
+    start_shift: Option<f64>,
 }
 
 impl TrajOpt {
@@ -138,7 +140,19 @@ impl TrajOpt {
             true => SafetyFilter::from_spec(spec)?,
             false => None,
         };
-        Ok(Self { cfg, name, joints, ee, scale, scp: None, fast: None, last_plan: None, filter, start_outside: None })
+        Ok(Self {
+            cfg,
+            name,
+            joints,
+            ee,
+            scale,
+            scp: None,
+            fast: None,
+            last_plan: None,
+            filter,
+            start_outside: None,
+            start_shift: None,
+        })
     }
 
     /// The limits of a plan starting at `joints` (normalised-action box only without a joint box).
@@ -229,17 +243,24 @@ impl TrajOpt {
     }
 
     /// The start plan (clipped to the action box), repaired as `cfg.start` says where it leaves
-    /// the boxes; records whether it did.
+    /// the boxes; records whether it did, and how far that moved the first action.
     fn repaired(&mut self, start: Vec<f32>, limits: &Limits) -> Vec<f32> {
         let clipped: Vec<f32> = start.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
         let outside = limits.violation(&clipped) > 0.0;
         self.start_outside = Some(outside);
-        match (outside, self.cfg.start, self.filter.as_mut()) {
-            (true, PlanStart::Hold, _) => scp::hold(&clipped, limits).unwrap_or(clipped),
+        let out = match (outside, self.cfg.start, self.filter.as_mut()) {
+            (true, PlanStart::Hold, _) => scp::hold(&clipped, limits).unwrap_or_else(|| clipped.clone()),
             (true, PlanStart::Project, Some(filter)) => project(&clipped, limits, filter),
-            _ => clipped,
-        }
+            _ => clipped.clone(),
+        };
+        let m = limits.q0.len();
+        self.start_shift = outside.then(|| distance(&out[..m], &clipped[..m]));
+        out
     }
+}
+
+fn distance(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>().sqrt()
 }
 
 /// Each action of `plan` in turn replaced by the safety filter's (the nearest whose target stays
@@ -263,6 +284,7 @@ impl Explorer for TrajOpt {
     fn reset(&mut self) {
         self.last_plan = None;
         self.start_outside = None;
+        self.start_shift = None;
     }
     fn propose(&mut self, nets: Nets, ctx: &StepContext) -> Result<Proposal> {
         let t0 = Instant::now();
@@ -275,6 +297,7 @@ impl Explorer for TrajOpt {
             gain: Some((out.start_value, out.value)),
             planning: t0.elapsed(),
             start_outside: self.start_outside.take(),
+            start_shift: self.start_shift.take(),
         })
     }
 }
@@ -304,6 +327,8 @@ mod tests {
             assert!((x - want).abs() < 1e-4, "projected {out:?}");
         }
         assert!(limits.violation(&out) <= 0.0, "projected {out:?}");
+        // The first action's shift, as `plan_start_shift` records it: (1.0 − 0.5, 0.8 − 0.8).
+        assert!((distance(&out[..2], &plan[..2]) - 0.5).abs() < 1e-4);
         // Holding the same plan backs the first action off along itself, joint 1 included.
         let held = scp::hold(&plan, &limits).unwrap();
         assert!(held[1] < 0.5 && held[2..].iter().all(|&a| a == 0.0), "held {held:?}");

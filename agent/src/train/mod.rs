@@ -122,30 +122,41 @@ pub struct EpisodeMetrics {
     /// exploring, not correcting, moved the action. NaN where no step qualifies.
     #[serde(default = "not_recorded")]
     pub plan_deviation_inside: f64,
+    /// Over the steps whose start plan left the boxes, how far repairing it moved the first
+    /// action from π(z), before any planning: the correcting part of their deviation. NaN where
+    /// no step qualifies.
+    #[serde(default = "not_recorded")]
+    pub plan_start_shift: f64,
 }
 
 fn not_recorded() -> f64 {
     f64::NAN
 }
 
+/// One step's deviation from π, whether its start plan left the boxes (`None`: not checked),
+/// and how far repairing that start moved the first action (`None`: not repaired).
+type StepDeviation = (f64, Option<bool>, Option<f64>);
+
 /// An episode's mean deviation from π, the share of steps whose start plan left the boxes
-/// (NaN when the explorer does not check), and the mean deviation over the steps that started
-/// inside (NaN when none did).
-fn deviation_stats(steps: &[(f64, Option<bool>)]) -> (f64, f64, f64) {
+/// (NaN when the explorer does not check), the mean deviation over the steps that started
+/// inside (NaN when none did), and the mean first-action shift of the repaired starts (NaN when
+/// none was).
+fn deviation_stats(steps: &[StepDeviation]) -> (f64, f64, f64, f64) {
     let mean = |d: &[f64]| if d.is_empty() { f64::NAN } else { d.iter().sum::<f64>() / d.len() as f64 };
     let all: Vec<f64> = steps.iter().map(|s| s.0).collect();
     let checked: Vec<bool> = steps.iter().filter_map(|s| s.1).collect();
     let inside: Vec<f64> = steps.iter().filter(|s| s.1 == Some(false)).map(|s| s.0).collect();
+    let shifts: Vec<f64> = steps.iter().filter_map(|s| s.2).collect();
     let share = match checked.is_empty() {
         true => f64::NAN,
         false => checked.iter().filter(|&&o| o).count() as f64 / checked.len() as f64,
     };
-    (if all.is_empty() { 0.0 } else { mean(&all) }, share, mean(&inside))
+    (if all.is_empty() { 0.0 } else { mean(&all) }, share, mean(&inside), mean(&shifts))
 }
 
 impl EpisodeMetrics {
     /// The CSV's columns, in order (a test holds them to the fields).
-    pub const COLUMNS: [&'static str; 22] = [
+    pub const COLUMNS: [&'static str; 23] = [
         "episode",
         "env_steps",
         "explore_return",
@@ -168,10 +179,11 @@ impl EpisodeMetrics {
         "psi_error_still",
         "plan_start_outside",
         "plan_deviation_inside",
+        "plan_start_shift",
     ];
     /// Columns a file written before they existed may lack; they read as their defaults.
-    pub const OPTIONAL: [&'static str; 4] =
-        ["violation", "psi_error_still", "plan_start_outside", "plan_deviation_inside"];
+    pub const OPTIONAL: [&'static str; 5] =
+        ["violation", "psi_error_still", "plan_start_outside", "plan_deviation_inside", "plan_start_shift"];
 }
 
 /// Counters that continue across checkpoints.
@@ -259,9 +271,8 @@ impl Trainer {
         // `None`: a restarted server took the episode with it (see `reconnect`).
         let last: Option<StepReply> = loop {
             let z = stack.state().to_vec();
-            let (action, deviation, outside) =
-                timed(&mut m.time_plan, || self.act(&z, &obs, &mut m.filter_interventions))?;
-            deviations.push((deviation, outside));
+            let (action, step_deviation) = timed(&mut m.time_plan, || self.act(&z, &obs, &mut m.filter_interventions))?;
+            deviations.push(step_deviation);
             let Some(step) = timed(&mut m.time_env, || self.step_env(&self.wire(&action)))? else {
                 if let Some(cut) = episode.last_mut() {
                     cut.truncated = true;
@@ -287,7 +298,8 @@ impl Trainer {
             }
             obs = step.obs;
         };
-        (m.mean_plan_deviation, m.plan_start_outside, m.plan_deviation_inside) = deviation_stats(&deviations);
+        (m.mean_plan_deviation, m.plan_start_outside, m.plan_deviation_inside, m.plan_start_shift) =
+            deviation_stats(&deviations);
         m.psi_loss = match per_step {
             Some(_) => psi_total / updates.max(1) as f64,
             None => f64::NAN, // set by `finish` after the episode's training
@@ -296,13 +308,14 @@ impl Trainer {
     }
 
     /// The explorer's action at state `z` (normalised units), through the safety filter when
-    /// there is one, its distance from π(z), and whether the planner's start plan left the boxes.
+    /// there is one, with its distance from π(z), whether the planner's start plan left the
+    /// boxes, and how far repairing that start moved the first action.
     fn act(
         &mut self,
         z: &[f32],
         obs: &Value,
         interventions: &mut u64,
-    ) -> Result<(Vec<f32>, f64, Option<bool>), TrainError> {
+    ) -> Result<(Vec<f32>, StepDeviation), TrainError> {
         let joints = self.joints(obs);
         let ctx = StepContext { z, joints: joints.as_deref() };
         let prop = self.explorer.propose(Nets { ddpg: &self.ddpg, psi: &self.psi }, &ctx)?;
@@ -313,7 +326,7 @@ impl Trainer {
             *interventions += out.intervened as u64;
             action = self.normalised(&out.action);
         }
-        Ok((action, deviation, prop.start_outside))
+        Ok((action, (deviation, prop.start_outside, prop.start_shift)))
     }
 
     /// After an episode's last step: its Ψ error, the buffer (whole episodes only, so a run
@@ -510,12 +523,18 @@ mod tests {
 
     #[test]
     fn deviation_stats_split_the_steps_that_started_outside() {
-        let (mean, share, inside) = deviation_stats(&[(1.0, Some(true)), (0.5, Some(false)), (0.3, Some(false))]);
-        assert!((mean - 0.6).abs() < 1e-12 && (share - 1.0 / 3.0).abs() < 1e-12 && (inside - 0.4).abs() < 1e-12);
-        let (mean, share, inside) = deviation_stats(&[(0.2, None), (0.4, None)]);
-        assert!((mean - 0.3).abs() < 1e-12 && share.is_nan() && inside.is_nan());
-        let (mean, share, inside) = deviation_stats(&[(0.7, Some(true))]);
-        assert!((mean - 0.7).abs() < 1e-12 && share == 1.0 && inside.is_nan());
+        let steps = [
+            (1.0, Some(true), Some(0.25)),
+            (0.8, Some(true), Some(0.75)),
+            (0.5, Some(false), None),
+            (0.3, Some(false), None),
+        ];
+        let (mean, share, inside, shift) = deviation_stats(&steps);
+        assert!((mean - 0.65).abs() < 1e-12 && share == 0.5 && (inside - 0.4).abs() < 1e-12 && shift == 0.5);
+        let (mean, share, inside, shift) = deviation_stats(&[(0.2, None, None), (0.4, None, None)]);
+        assert!((mean - 0.3).abs() < 1e-12 && share.is_nan() && inside.is_nan() && shift.is_nan());
+        let (mean, share, inside, shift) = deviation_stats(&[(0.7, Some(true), Some(0.1))]);
+        assert!((mean - 0.7).abs() < 1e-12 && share == 1.0 && inside.is_nan() && shift == 0.1);
         assert_eq!(deviation_stats(&[]).0, 0.0);
     }
 
