@@ -36,6 +36,11 @@
 //!   reward gives it (−1 against 0.9 per step, rather than −1 against 0.9 / (1 − γ)).
 //! - `bc_weight`: behaviour cloning on demonstration transitions with the Q-filter of Nair et
 //!   al. 2018, `λ · mean(1[Q(z, a_demo) > Q(z, π(z))] · ‖π(z) − a_demo‖²)`.
+//! - `feasibility_weight`: the feasibility penalty `λ · mean(m · ‖π(z) − sg(a_safe)‖²)`, with
+//!   `a_safe` the safety filter's nearest feasible action to π(z) and `m` 1 where the filter
+//!   moved it ([`Feasible`], computed by the trainer). Where every executed action is made
+//!   feasible, π never sees what an outward action leads to, and the critic's gradient keeps
+//!   pointing it out of the box; this term pulls it back to the edge (docs/LEARNER.md).
 //!
 //! Output layers start in `U(−3e-3, 3e-3)` as in Lillicrap et al. Their L2 weight decay of the
 //! critic (1e-2) is available (`critic_weight_decay`, as PyTorch's Adam `weight_decay`) but off by
@@ -111,6 +116,9 @@ pub struct DdpgConfig {
     /// Weight λ of the Q-filtered behaviour-cloning term on demonstration transitions.
     #[serde(default)]
     pub bc_weight: f64,
+    /// Weight λ of the feasibility penalty ([`Feasible`]).
+    #[serde(default)]
+    pub feasibility_weight: f64,
     /// A terminal transition with r > 0 bootstraps from an absorbing state that keeps paying r
     /// (see the module's docs).
     #[serde(default)]
@@ -148,6 +156,7 @@ impl DdpgConfig {
             twin_critic: false,
             target_clip: None,
             bc_weight: 0.0,
+            feasibility_weight: 0.0,
             success_absorbing: false,
             exit_absorbing: false,
             critic_layer_norm: false,
@@ -228,6 +237,16 @@ pub struct DemoBatch {
     pub z: Tensor,
     /// The demonstrator's actions `[B, action]`, normalised units.
     pub a: Tensor,
+}
+
+/// The feasibility penalty's targets for a batch of states: the safety filter's action for π(z)
+/// (held fixed) and 1 in the rows where it differs from π(z).
+#[derive(Debug, Clone)]
+pub struct Feasible {
+    /// Feasible actions `[B, action]`, normalised units.
+    pub target: Tensor,
+    /// `[B, 1]`: 1 where π(z) was infeasible, else 0.
+    pub mask: Tensor,
 }
 
 /// Actor, critic, their targets, the reward head and their optimisers.
@@ -440,13 +459,20 @@ impl Ddpg {
 
     /// The actor's loss: −Q(z, π(z)) (Eq. 6) or −V(Ψ(z, π(z))) (Eq. 10), batch mean.
     pub fn actor_loss(&self, z: &Tensor, psi: Option<&Dynamics>) -> Result<Tensor> {
-        self.actor_loss_with(z, psi, None)
+        self.actor_loss_with(z, psi, None, None)
     }
 
     /// [`Ddpg::actor_loss`] plus, with `bc_weight` and demonstration transitions, the
     /// Q-filtered behaviour-cloning term (Nair et al. 2018): the squared distance of π(z) to the
-    /// demonstrator's action, counted where the critic rates that action above π's.
-    pub fn actor_loss_with(&self, z: &Tensor, psi: Option<&Dynamics>, demos: Option<&DemoBatch>) -> Result<Tensor> {
+    /// demonstrator's action, counted where the critic rates that action above π's; with
+    /// `feasibility_weight` and targets for the rows of `z`, the feasibility penalty.
+    pub fn actor_loss_with(
+        &self,
+        z: &Tensor,
+        psi: Option<&Dynamics>,
+        demos: Option<&DemoBatch>,
+        feasible: Option<&Feasible>,
+    ) -> Result<Tensor> {
         let a = self.act(z)?;
         let mut loss = self.q(z, &a, psi)?.mean_all()?.neg()?;
         if self.cfg.action_l2 != 0.0 {
@@ -457,6 +483,10 @@ impl Ddpg {
             let better = self.q(&d.z, &d.a, psi)?.gt(&self.q(&d.z, &pi.detach(), psi)?)?.to_dtype(pi.dtype())?;
             let dist = (pi - &d.a)?.sqr()?.sum_keepdim(1)?;
             loss = (loss + (dist.mul(&better)?.mean_all()? * self.cfg.bc_weight)?)?;
+        }
+        if let (Some(f), true) = (feasible, self.cfg.feasibility_weight != 0.0) {
+            let dist = (&a - f.target.detach())?.sqr()?.sum_keepdim(1)?;
+            loss = (loss + (dist.mul(&f.mask)?.mean_all()? * self.cfg.feasibility_weight)?)?;
         }
         Ok(loss)
     }
@@ -481,12 +511,18 @@ impl Ddpg {
 
     /// One Adam step on the actor; returns its loss.
     pub fn update_actor(&mut self, z: &Tensor, psi: Option<&Dynamics>) -> Result<f32> {
-        self.update_actor_with(z, psi, None)
+        self.update_actor_with(z, psi, None, None)
     }
 
     /// One Adam step on [`Ddpg::actor_loss_with`]; returns its loss.
-    pub fn update_actor_with(&mut self, z: &Tensor, psi: Option<&Dynamics>, demos: Option<&DemoBatch>) -> Result<f32> {
-        let loss = self.actor_loss_with(z, psi, demos)?;
+    pub fn update_actor_with(
+        &mut self,
+        z: &Tensor,
+        psi: Option<&Dynamics>,
+        demos: Option<&DemoBatch>,
+        feasible: Option<&Feasible>,
+    ) -> Result<f32> {
+        let loss = self.actor_loss_with(z, psi, demos, feasible)?;
         self.opt_actor.backward_step(&loss)?;
         loss.to_scalar()
     }

@@ -1,17 +1,16 @@
 //! The replay buffer: a ring of transitions `(z_t, a_t, r_t, z_{t+1}, terminated, truncated)`
 //! with seedable uniform sampling, seeded with demonstrations (the paper puts 5 successful ones
-//! in), saved and loaded without loss (safetensors, the sampler's state in the metadata).
-
-use std::collections::HashMap;
-use std::path::Path;
+//! in), saved and loaded without loss (safetensors, the sampler's state in the metadata;
+//! `replay/store.rs`). A buffer may also keep each transition's joints (for the actor's
+//! feasibility penalty, docs/LEARNER.md).
 
 use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use safetensors::tensor::{Dtype, TensorView};
 
 use crate::ddpg::{Batch, NStep};
 
+mod store;
 mod unroll;
 
 /// One transition; `r` is the reward received on arriving in `z_next`.
@@ -72,6 +71,9 @@ pub struct Replay {
     rng: ChaCha8Rng,
     truncation_terminal: bool,
     n_step: Option<(usize, f64)>,
+    /// Joints per transition (0: none kept) and their rows, NaN where they are unknown.
+    joints: usize,
+    q: Vec<f32>,
 }
 
 impl Replay {
@@ -94,7 +96,35 @@ impl Replay {
             rng: ChaCha8Rng::seed_from_u64(seed),
             truncation_terminal: false,
             n_step: None,
+            joints: 0,
+            q: Vec::new(),
         }
+    }
+
+    /// Keeps `n` joints beside every transition from now on ([`Replay::push_with_joints`]); the
+    /// transitions held so far, and any pushed without joints, have none. A buffer that already
+    /// keeps `n` joints is left as it is.
+    pub fn track_joints(&mut self, n: usize) {
+        if self.joints != n {
+            self.joints = n;
+            self.q = vec![f32::NAN; self.capacity * n];
+        }
+    }
+
+    /// Joints kept per transition (0: none).
+    pub fn joints(&self) -> usize {
+        self.joints
+    }
+
+    /// The joints at slots `idx` ([`Replay::draw_batch`]'s), `None` where they are unknown.
+    pub fn joints_at(&self, idx: &[usize]) -> Vec<Option<Vec<f64>>> {
+        let n = self.joints;
+        idx.iter()
+            .map(|&i| {
+                let row = &self.q[i * n..(i + 1) * n];
+                (n > 0 && row.iter().all(|v| v.is_finite())).then(|| row.iter().map(|&v| v as f64).collect())
+            })
+            .collect()
     }
 
     /// Whether sampled batches count a truncated transition (the env's time limit) as terminal,
@@ -121,6 +151,12 @@ impl Replay {
 
     /// Adds a transition, overwriting the oldest when full.
     pub fn push(&mut self, t: &Transition) {
+        self.push_with_joints(t, None);
+    }
+
+    /// [`Replay::push`], with the joints where the transition started when the buffer keeps
+    /// them ([`Replay::track_joints`]); without, or when it keeps none, they are unknown.
+    pub fn push_with_joints(&mut self, t: &Transition, q: Option<&[f64]>) {
         assert_eq!((t.z.len(), t.a.len(), t.z_next.len()), (self.state, self.action, self.state), "transition sizes");
         let i = self.head;
         self.z[i * self.state..(i + 1) * self.state].copy_from_slice(&t.z);
@@ -129,6 +165,17 @@ impl Replay {
         self.r[i] = t.r;
         self.terminated[i] = t.terminated as u8;
         self.truncated[i] = t.truncated as u8;
+        if self.joints > 0 {
+            let n = self.joints;
+            let row = &mut self.q[i * n..(i + 1) * n];
+            match q {
+                Some(q) => {
+                    assert_eq!(q.len(), n, "the buffer keeps {n} joints");
+                    row.iter_mut().zip(q).for_each(|(r, &v)| *r = v as f32);
+                }
+                None => row.fill(f32::NAN),
+            }
+        }
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
         self.pushed += 1;
@@ -317,123 +364,11 @@ impl Replay {
             },
         })
     }
-
-    /// Writes the buffer, and the sampler's state, to a safetensors file.
-    pub fn save(&self, path: &Path) -> Result<(), ReplayError> {
-        let err = |message: String| ReplayError::File { path: path.display().to_string(), message };
-        // Only the held rows: until the ring wraps they are rows 0..len, afterwards all of them.
-        let c = self.len;
-        let f32s = |v: &[f32], width: usize| v[..c * width].iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
-        let (z, a, r, zn) =
-            (f32s(&self.z, self.state), f32s(&self.a, self.action), f32s(&self.r, 1), f32s(&self.z_next, self.state));
-        let views = [
-            ("z", Dtype::F32, vec![c, self.state], &z[..]),
-            ("a", Dtype::F32, vec![c, self.action], &a[..]),
-            ("r", Dtype::F32, vec![c], &r[..]),
-            ("z_next", Dtype::F32, vec![c, self.state], &zn[..]),
-            ("terminated", Dtype::U8, vec![c], &self.terminated[..c]),
-            ("truncated", Dtype::U8, vec![c], &self.truncated[..c]),
-        ]
-        .into_iter()
-        .map(|(name, dtype, shape, data)| {
-            Ok((name, TensorView::new(dtype, shape, data).map_err(|e| err(e.to_string()))?))
-        })
-        .collect::<Result<Vec<_>, ReplayError>>()?;
-        let meta = HashMap::from([
-            ("capacity".to_owned(), self.capacity.to_string()),
-            ("len".to_owned(), self.len.to_string()),
-            ("head".to_owned(), self.head.to_string()),
-            ("pushed".to_owned(), self.pushed.to_string()),
-            ("rng".to_owned(), serde_json::to_string(&self.rng).map_err(|e| err(e.to_string()))?),
-        ]);
-        let tmp = path.with_extension("tmp");
-        let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| err(e.to_string()))?;
-        std::fs::write(&tmp, sorted_metadata(bytes).map_err(err)?).map_err(|e| err(e.to_string()))?;
-        std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
-    }
-
-    /// Reads a buffer written by [`Replay::save`]; it must hold the sizes this run expects.
-    pub fn load(path: &Path, state: usize, action: usize) -> Result<Self, ReplayError> {
-        let p = path.display().to_string();
-        let err = |message: String| ReplayError::File { path: p.clone(), message };
-        let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
-        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| err(e.to_string()))?;
-        let meta = meta.metadata().clone().ok_or_else(|| err("no metadata".into()))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| err(e.to_string()))?;
-        let get = |name: &str| st.tensor(name).map_err(|e| err(format!("{name}: {e}")));
-        let f32s = |name: &str| -> Result<Vec<f32>, ReplayError> {
-            Ok(get(name)?.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect())
-        };
-        let field = |k: &str| meta.get(k).cloned().ok_or_else(|| err(format!("metadata lacks {k}")));
-        let num = |k: &str| -> Result<usize, ReplayError> { field(k)?.parse().map_err(|e| err(format!("{k}: {e}"))) };
-        let z = get("z")?;
-        let found = (z.shape()[1], get("a")?.shape()[1]);
-        if found != (state, action) {
-            return Err(ReplayError::Mismatch { path: p.clone(), found, want: (state, action) });
-        }
-        let (capacity, len) = (num("capacity")?, num("len")?);
-        if z.shape()[0] != len || len > capacity {
-            return Err(err(format!("holds {} rows for len {len} and capacity {capacity}", z.shape()[0])));
-        }
-        // Zeroed allocations the size of the capacity, with the rows copied in: the pages past
-        // `len` stay untouched (as in `new`), where resizing a loaded vector would write them all.
-        let grown = |v: Vec<f32>, width: usize| {
-            let mut out = vec![0.0; capacity * width];
-            out[..v.len()].copy_from_slice(&v);
-            out
-        };
-        let flags = |name: &str| -> Result<Vec<u8>, ReplayError> {
-            let data = get(name)?.data();
-            let mut out = vec![0; capacity];
-            out[..data.len()].copy_from_slice(data);
-            Ok(out)
-        };
-        Ok(Self {
-            capacity,
-            state,
-            action,
-            z: grown(f32s("z")?, state),
-            a: grown(f32s("a")?, action),
-            r: grown(f32s("r")?, 1),
-            z_next: grown(f32s("z_next")?, state),
-            terminated: flags("terminated")?,
-            truncated: flags("truncated")?,
-            len,
-            head: num("head")?,
-            pushed: field("pushed")?.parse().map_err(|e| err(format!("pushed: {e}")))?,
-            rng: serde_json::from_str(&field("rng")?).map_err(|e| err(format!("rng: {e}")))?,
-            truncation_terminal: false,
-            n_step: None,
-        })
-    }
 }
 
 /// Rows `idx` of a row-major matrix of width `w`, in that order.
 fn gather_rows(src: &[f32], w: usize, idx: &[usize]) -> Vec<f32> {
     idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].iter().copied()).collect()
-}
-
-/// safetensors writes its metadata map in `HashMap` order, which changes from process to process;
-/// the same buffer must give the same bytes, so the header is rewritten with the metadata sorted.
-fn sorted_metadata(bytes: Vec<u8>) -> Result<Vec<u8>, String> {
-    let bad = || "safetensors wrote a malformed header".to_owned();
-    let n = u64::from_le_bytes(bytes.get(..8).ok_or_else(bad)?.try_into().map_err(|_| bad())?) as usize;
-    let header = bytes.get(8..8 + n).ok_or_else(bad)?;
-    let mut json: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_slice(header).map_err(|e| e.to_string())?;
-    if let Some(serde_json::Value::Object(meta)) = json.get_mut("__metadata__") {
-        let mut entries: Vec<_> = std::mem::take(meta).into_iter().collect();
-        entries.sort_by(|a, b| a.0.cmp(&b.0));
-        meta.extend(entries);
-    }
-    let mut text = serde_json::to_vec(&json).map_err(|e| e.to_string())?;
-    // The data section stays 8-byte aligned, as the format asks: pad the header with spaces.
-    text.resize(text.len().div_ceil(8) * 8, b' ');
-    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - n);
-    out.extend((text.len() as u64).to_le_bytes());
-    out.extend(text);
-    out.extend(&bytes[8 + n..]);
-    Ok(out)
 }
 
 #[cfg(test)]
@@ -583,6 +518,30 @@ mod tests {
         assert_eq!(back.sample_indices(20), r.sample_indices(20));
         let err = Replay::load(&path, 3, 1).unwrap_err().to_string();
         assert!(err.contains("this run needs (3, 1)"), "{err}");
+        std::fs::remove_file(path).unwrap();
+    }
+
+    #[test]
+    fn joints_are_kept_across_the_wrap_and_a_save_and_unknown_ones_read_as_none() {
+        let mut r = Replay::new(3, 2, 1, 3);
+        r.push(&t(0)); // before the buffer keeps joints
+        r.track_joints(2);
+        assert_eq!(r.joints_at(&[0]), [None], "tracking starts with no joints known");
+        r.push_with_joints(&t(1), Some(&[0.5, -1.25]));
+        r.push(&t(2));
+        r.push_with_joints(&t(3), Some(&[2.0, 3.0])); // overwrites slot 0
+        let want = vec![Some(vec![2.0, 3.0]), Some(vec![0.5, -1.25]), None];
+        assert_eq!(r.joints_at(&[0, 1, 2]), want);
+        let path = std::env::temp_dir().join(format!("replay-q-{}.safetensors", std::process::id()));
+        r.save(&path).unwrap();
+        let back = Replay::load(&path, 2, 1).unwrap();
+        assert_eq!((back.joints(), back.joints_at(&[0, 1, 2])), (2, want));
+        assert_eq!((0..3).map(|i| back.get(i)).collect::<Vec<_>>(), (0..3).map(|i| r.get(i)).collect::<Vec<_>>());
+        let mut plain = Replay::new(3, 2, 1, 3);
+        plain.push(&t(1));
+        plain.save(&path).unwrap();
+        let back = Replay::load(&path, 2, 1).unwrap();
+        assert_eq!((back.joints(), back.joints_at(&[0])), (0, vec![None]), "a buffer saved without joints keeps none");
         std::fs::remove_file(path).unwrap();
     }
 }

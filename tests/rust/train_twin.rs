@@ -1,6 +1,7 @@
 //! The whole pipeline on the Baxter twin from pixels: demonstrations collected through the
 //! server, `agent pretrain`, `agent train` with constrained trajopt and the V critic from the
-//! frozen embedding with demonstrations in the replay buffer, then `agent eval` and `agent plot`.
+//! frozen embedding with demonstrations in the replay buffer and the actor's feasibility
+//! penalty, then `agent eval` and `agent plot`.
 
 mod common;
 
@@ -45,7 +46,7 @@ fn demonstrations_pretraining_and_constrained_trajopt_training_run_end_to_end_on
     let conn = ["--env", server.key.as_str(), "--connect", server.endpoint.as_str()];
     let mut args = vec!["train", "--explore", "trajopt", "--constrained", "true", "--critic", "v", "--horizon", "3"];
     args.extend(["--embedding", s(&pre), "--demos", s(&demos), "--episodes", "4", "--iterations", "20"]);
-    args.extend(["--batch", "16", "--checkpoint-every", "2", "--out", s(&run)]);
+    args.extend(["--batch", "16", "--checkpoint-every", "2", "--actor-feasibility", "1", "--out", s(&run)]);
     args.extend(conn);
     agent(&args);
     let rows: Vec<agent::train::EpisodeMetrics> =
@@ -68,6 +69,26 @@ fn demonstrations_pretraining_and_constrained_trajopt_training_run_end_to_end_on
     // The demonstrations' transitions are in the buffer before the agent's own.
     let replay = agent::replay::Replay::load(&run.join("checkpoint/replay.safetensors"), 20, 6).unwrap();
     assert!(replay.pushed() > steps, "{} pushed, {steps} collected", replay.pushed());
+    // With the penalty the buffer keeps each transition's joints: none for the demonstrations,
+    // and for the agent's own the joints it started at, so that within an episode the next
+    // transition starts where the action led (the servos settle within 0.5°).
+    assert_eq!(replay.joints(), 6);
+    let slots: Vec<usize> = (0..replay.len()).collect();
+    let q = replay.joints_at(&slots);
+    let demo = q.iter().take_while(|q| q.is_none()).count();
+    assert_eq!(replay.len() - demo, steps as usize, "the agent's transitions all have joints");
+    let (low, high) = (&p.action_low, &p.action_high);
+    for i in demo..replay.len() - 1 {
+        let t = replay.get(i);
+        if t.terminated || t.truncated {
+            continue;
+        }
+        let (q0, q1) = (q[i].as_ref().unwrap(), q[i + 1].as_ref().unwrap());
+        for j in 0..6 {
+            let delta = (low[j] + high[j]) / 2.0 + (high[j] - low[j]) / 2.0 * t.a[j] as f64;
+            assert!((q0[j] + delta - q1[j]).abs() < 0.02, "slot {i} joint {j}: {} + {delta} vs {}", q0[j], q1[j]);
+        }
+    }
 
     let eval = agent(&[&["eval", "--run", s(&run), "--episodes", "2"][..], &conn[..]].concat());
     assert!(eval.contains("after 4 training episodes") && eval.contains("success"), "{eval}");

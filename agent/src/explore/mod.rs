@@ -79,6 +79,11 @@ pub trait Explorer {
     }
 }
 
+/// The Euclidean distance of two actions (the CSV's plan deviations and shifts).
+pub(crate) fn action_distance(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>().sqrt()
+}
+
 fn policy(nets: Nets, z: &[f32]) -> Result<Vec<f32>> {
     let t = Tensor::from_slice(z, (1, z.len()), nets.psi.params().device())?;
     nets.ddpg.act(&t)?.flatten_all()?.to_vec1()

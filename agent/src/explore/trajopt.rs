@@ -10,7 +10,7 @@ use candle_core::Result;
 use super::ascent::{self, AscentConfig};
 use super::objective::{Objective, Problem, Weights};
 use super::scp::{self, EeLimit, Limits, Scp, ScpConfig};
-use super::{policy, Explorer, Nets, Proposal, StepContext};
+use super::{action_distance, policy, Explorer, Nets, Proposal, StepContext};
 use crate::action::ActionScale;
 use crate::env::EnvSpec;
 use crate::kinematics::{ConstraintError, EeBox, JointBox};
@@ -248,19 +248,19 @@ impl TrajOpt {
         let clipped: Vec<f32> = start.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
         let outside = limits.violation(&clipped) > 0.0;
         self.start_outside = Some(outside);
-        let out = match (outside, self.cfg.start, self.filter.as_mut()) {
-            (true, PlanStart::Hold, _) => scp::hold(&clipped, limits).unwrap_or_else(|| clipped.clone()),
-            (true, PlanStart::Project, Some(filter)) => project(&clipped, limits, filter),
-            _ => clipped.clone(),
+        let repaired = match (outside, self.cfg.start, self.filter.as_mut()) {
+            (true, PlanStart::Hold, _) => scp::hold(&clipped, limits),
+            (true, PlanStart::Project, Some(filter)) => Some(project(&clipped, limits, filter)),
+            _ => None,
         };
         let m = limits.q0.len();
-        self.start_shift = outside.then(|| distance(&out[..m], &clipped[..m]));
+        let Some(out) = repaired else {
+            self.start_shift = outside.then_some(0.0);
+            return clipped;
+        };
+        self.start_shift = outside.then(|| action_distance(&out[..m], &clipped[..m]));
         out
     }
-}
-
-fn distance(a: &[f32], b: &[f32]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>().sqrt()
 }
 
 /// Each action of `plan` in turn replaced by the safety filter's (the nearest whose target stays
@@ -328,7 +328,7 @@ mod tests {
         }
         assert!(limits.violation(&out) <= 0.0, "projected {out:?}");
         // The first action's shift, as `plan_start_shift` records it: (1.0 − 0.5, 0.8 − 0.8).
-        assert!((distance(&out[..2], &plan[..2]) - 0.5).abs() < 1e-4);
+        assert!((action_distance(&out[..2], &plan[..2]) - 0.5).abs() < 1e-4);
         // Holding the same plan backs the first action off along itself, joint 1 included.
         let held = scp::hold(&plan, &limits).unwrap();
         assert!(held[1] < 0.5 && held[2..].iter().all(|&a| a == 0.0), "held {held:?}");

@@ -14,10 +14,11 @@ use crate::ddpg::{Ddpg, DdpgConfig};
 use crate::demos::DemoEpisode;
 use crate::dynamics::{Dynamics, DynamicsConfig};
 use crate::env::record::Recording;
-use crate::env::ZenohEnv;
+use crate::env::{EnvSpec, ZenohEnv};
 use crate::explore::{ExploreConfig, ExploreKind, TrajOptConfig};
 use crate::kinematics::JointBox;
 use crate::replay::Replay;
+use crate::safety::SafetyFilter;
 
 fn config_err(e: impl std::fmt::Display) -> TrainError {
     TrainError::Config(e.to_string())
@@ -69,6 +70,7 @@ impl Trainer {
         replay.set_truncation_terminal(cfg.time_limit_terminal);
         replay.set_n_step(cfg.n_step as usize, cfg.gamma);
         let joint_box = JointBox::from_spec(&spec).map_err(config_err)?;
+        let feasibility = feasibility_filter(cfg, &spec, &mut replay, m)?;
         let scale = crate::action::ActionScale::new(&low, &high);
         let mut trainer = Self {
             env,
@@ -88,6 +90,7 @@ impl Trainer {
             reconnect: None,
             step_retries: 5,
             demo_transitions: 0,
+            feasibility,
         };
         if let Some(dir) = &cfg.demos {
             let episodes = trainer.demo_episodes(dir, &low, &high)?;
@@ -197,13 +200,34 @@ fn explorer_of(
     let explorer = crate::explore::build(spec, &explore, seed_for(cfg.seed, "explore")).map_err(config_err)?;
     let filter = match cfg.filter {
         true => Some(
-            crate::safety::SafetyFilter::from_spec(spec)
+            SafetyFilter::from_spec(spec)
                 .map_err(config_err)?
                 .ok_or_else(|| config_err("--filter true needs an env with a joint_box (position-delta control)"))?,
         ),
         false => None,
     };
     Ok((explorer, filter))
+}
+
+/// The actor's feasibility penalty's filter, with the buffer keeping the `m` joints (one per
+/// action entry, as the filter takes them) for it; `None` with the penalty off.
+fn feasibility_filter(
+    cfg: &RunConfig,
+    spec: &EnvSpec,
+    replay: &mut Replay,
+    m: usize,
+) -> Result<Option<SafetyFilter>, TrainError> {
+    if cfg.actor_feasibility == 0.0 {
+        return Ok(None);
+    }
+    if !(cfg.actor_feasibility > 0.0 && cfg.actor_feasibility.is_finite()) {
+        return Err(config_err(format!("--actor-feasibility is a weight ≥ 0, not {}", cfg.actor_feasibility)));
+    }
+    let filter = SafetyFilter::from_spec(spec).map_err(config_err)?.ok_or_else(|| {
+        config_err("--actor-feasibility needs an env with a joint_box (position-delta control); leave it at 0")
+    })?;
+    replay.track_joints(m);
+    Ok(Some(filter))
 }
 
 /// The encoder (`given`, else the pretrained embedding `cfg` names, else the vector
@@ -250,6 +274,7 @@ fn ddpg_config(cfg: &RunConfig, state: usize, m: usize) -> DdpgConfig {
         state_norm: cfg.obs_norm,
         twin_critic: cfg.twin_critic,
         bc_weight: cfg.bc_weight,
+        feasibility_weight: cfg.actor_feasibility,
         success_absorbing: cfg.success_absorbing,
         exit_absorbing: cfg.exit_absorbing,
         critic_layer_norm: cfg.critic_layer_norm,

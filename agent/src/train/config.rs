@@ -95,6 +95,13 @@ pub struct RunConfig {
     /// Demonstration transitions per behaviour-cloning batch (drawn with replacement).
     #[arg(long, default_value_t = 32)]
     pub bc_batch: usize,
+    /// Weight λ of the actor's feasibility penalty λ · mean(‖π(z) − a_safe‖²) over the batch,
+    /// counted where π(z) leaves the env's boxes, a_safe the safety filter's nearest action
+    /// that keeps them, at the joints the buffer kept with z (not in the paper; where every
+    /// executed action is made feasible, π never learns what an outward one leads to). Needs an
+    /// env with a joint box.
+    #[arg(long, default_value_t = 0.0)]
+    pub actor_feasibility: f64,
     /// Treat an episode's end at the env's time limit (`truncated`) as terminal in the critic's
     /// target: no bootstrap past it (not in the paper, which does not say; the time limit is
     /// part of the task, and without it a V critic rates failures at the limit as high as

@@ -18,6 +18,7 @@ mod build;
 pub mod config;
 mod diagnose;
 mod encoder;
+mod feasible;
 mod reconnect;
 mod resume;
 mod rundir;
@@ -229,6 +230,8 @@ pub struct Trainer {
     step_retries: u32,
     /// Demonstration transitions at the start of the buffer (behaviour cloning draws from them).
     demo_transitions: usize,
+    /// The safety filter of the actor's feasibility penalty, when it is on.
+    feasibility: Option<SafetyFilter>,
 }
 
 impl Trainer {
@@ -264,6 +267,7 @@ impl Trainer {
         self.explorer.reset();
         let mut deviations = Vec::new();
         let mut episode: Vec<Transition> = Vec::new();
+        let mut joints: Vec<Option<Vec<f64>>> = Vec::new();
         // With updates per step, each transition enters the buffer as it is made and training
         // runs between steps; otherwise the episode enters whole and training follows it.
         let per_step = self.cfg.updates_per_step.filter(|&n| n > 0);
@@ -271,7 +275,9 @@ impl Trainer {
         // `None`: a restarted server took the episode with it (see `reconnect`).
         let last: Option<StepReply> = loop {
             let z = stack.state().to_vec();
-            let (action, step_deviation) = timed(&mut m.time_plan, || self.act(&z, &obs, &mut m.filter_interventions))?;
+            let q = self.joints(&obs);
+            let (action, step_deviation) =
+                timed(&mut m.time_plan, || self.act(&z, q.as_deref(), &mut m.filter_interventions))?;
             deviations.push(step_deviation);
             let Some(step) = timed(&mut m.time_env, || self.step_env(&self.wire(&action)))? else {
                 if let Some(cut) = episode.last_mut() {
@@ -286,8 +292,9 @@ impl Trainer {
             let (r, terminated, truncated) = (step.reward as f32, step.terminated, step.truncated);
             episode.push(Transition { z, a: action, r, z_next: stack.state().to_vec(), terminated, truncated });
             m.explore_return += step.reward;
+            joints.push(q);
             if let Some(n) = per_step {
-                self.replay.push(episode.last().expect("pushed"));
+                self.replay.push_with_joints(episode.last().expect("pushed"), joints[episode.len() - 1].as_deref());
                 let now = self.progress.env_steps + episode.len() as u64;
                 if let Some(loss) = timed(&mut m.time_learn, || self.train_iterations(n, now))? {
                     (psi_total, updates) = (psi_total + loss, updates + n);
@@ -304,7 +311,7 @@ impl Trainer {
             Some(_) => psi_total / updates.max(1) as f64,
             None => f64::NAN, // set by `finish` after the episode's training
         };
-        self.finish(m, &episode, last.as_ref(), per_step.is_none())
+        self.finish(m, (&episode, &joints), last.as_ref(), per_step.is_none())
     }
 
     /// The explorer's action at state `z` (normalised units), through the safety filter when
@@ -313,15 +320,14 @@ impl Trainer {
     fn act(
         &mut self,
         z: &[f32],
-        obs: &Value,
+        joints: Option<&[f64]>,
         interventions: &mut u64,
     ) -> Result<(Vec<f32>, StepDeviation), TrainError> {
-        let joints = self.joints(obs);
-        let ctx = StepContext { z, joints: joints.as_deref() };
+        let ctx = StepContext { z, joints };
         let prop = self.explorer.propose(Nets { ddpg: &self.ddpg, psi: &self.psi }, &ctx)?;
-        let deviation = prop.action.iter().zip(&prop.policy).map(|(a, p)| (a - p).powi(2)).sum::<f32>().sqrt() as f64;
+        let deviation = crate::explore::action_distance(&prop.action, &prop.policy);
         let mut action = prop.action;
-        if let (Some(filter), Some(q)) = (self.filter.as_mut(), joints.as_deref()) {
+        if let (Some(filter), Some(q)) = (self.filter.as_mut(), joints) {
             let out = filter.filter(q, &self.scale.to_env(&action));
             *interventions += out.intervened as u64;
             action = self.normalised(&out.action);
@@ -330,18 +336,19 @@ impl Trainer {
     }
 
     /// After an episode's last step: its Ψ error, the buffer (whole episodes only, so a run
-    /// killed mid-episode leaves no partial one behind the checkpoint), how it ended, the
-    /// training iterations (`learn_after`) and the evaluation.
+    /// killed mid-episode leaves no partial one behind the checkpoint; each transition with the
+    /// joints it started at), how it ended, the training iterations (`learn_after`) and the
+    /// evaluation.
     fn finish(
         &mut self,
         mut m: EpisodeMetrics,
-        episode: &[Transition],
+        (episode, joints): (&[Transition], &[Option<Vec<f64>>]),
         last: Option<&StepReply>,
         learn_after: bool,
     ) -> Result<EpisodeMetrics, TrainError> {
         (m.psi_error, m.psi_error_still) = (self.psi_error(episode)?, self.psi_error_still(episode));
         if learn_after {
-            episode.iter().for_each(|t| self.replay.push(t));
+            episode.iter().zip(joints).for_each(|(t, q)| self.replay.push_with_joints(t, q.as_deref()));
         }
         self.progress.env_steps += episode.len() as u64;
         match last {
@@ -425,9 +432,14 @@ impl Trainer {
                     self.psi.update_unrolled(&b.z, &b.a, &newest, &later)?
                 }
             } as f64;
+            let actor_turn = self.progress.updates % self.cfg.policy_delay == 0;
+            let feasible = match actor_turn {
+                true => self.feasible_targets(&b.z, &idx)?,
+                false => None,
+            };
             let psi = v_critic.then_some(&self.psi);
             self.ddpg.update_critic(&b, psi)?;
-            if self.progress.updates % self.cfg.policy_delay == 0 {
+            if actor_turn {
                 let demos = match bc {
                     true => {
                         let d = self.replay.sample_first(self.cfg.bc_batch, self.demo_transitions, &Device::Cpu)?;
@@ -435,7 +447,7 @@ impl Trainer {
                     }
                     false => None,
                 };
-                self.ddpg.update_actor_with(&b.z, psi, demos.as_ref())?;
+                self.ddpg.update_actor_with(&b.z, psi, demos.as_ref(), feasible.as_ref())?;
                 self.ddpg.update_targets()?;
             }
             if self.objective == Objective::Rq {

@@ -114,6 +114,10 @@ impl Trainer {
         self.replay = Replay::load(&dir.join(REPLAY), state, action).map_err(|e| read_err(&dir.join(REPLAY), e))?;
         self.replay.set_truncation_terminal(self.cfg.time_limit_terminal);
         self.replay.set_n_step(self.cfg.n_step as usize, self.cfg.gamma);
+        if self.feasibility.is_some() {
+            // A checkpoint from before the penalty has no joints; its transitions get none.
+            self.replay.track_joints(self.scale.len());
+        }
         let path = dir.join(STATE);
         let text = std::fs::read_to_string(&path).map_err(|e| read_err(&path, e))?;
         let st: State = serde_json::from_str(&text).map_err(|e| read_err(&path, e))?;

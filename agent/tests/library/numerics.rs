@@ -393,9 +393,27 @@ fn behaviour_cloning_counts_only_the_demonstrations_the_critic_prefers() {
         z: Tensor::from_vec(vec![0.2f32, -0.1, -0.4, 0.3, 0.5, 0.5], (3, 2), &CPU).unwrap(),
         a: t1(&[0.9, -0.2, 0.1]),
     };
-    close(scalar(bc.actor_loss_with(&b.z, None, Some(&demos)).unwrap()), 0.10642887217855251, 1e-5);
-    close(scalar(bc.actor_loss_with(&b.z, None, None).unwrap()), 0.08136778464375355, 1e-5);
-    check_actor_gradient(&bc, &|| bc.actor_loss_with(&b.z, None, Some(&demos)).unwrap());
+    close(scalar(bc.actor_loss_with(&b.z, None, Some(&demos), None).unwrap()), 0.10642887217855251, 1e-5);
+    close(scalar(bc.actor_loss_with(&b.z, None, None, None).unwrap()), 0.08136778464375355, 1e-5);
+    check_actor_gradient(&bc, &|| bc.actor_loss_with(&b.z, None, Some(&demos), None).unwrap());
+}
+
+// The feasibility penalty adds λ · mean(m · ‖π(z) − t‖²) to the actor's loss, with t held
+// fixed: worked out here from π(z) for a target 0.5 below π in the first row, the second row
+// unmasked (its target far off): 0.4 · 0.25 / 2.
+#[test]
+fn the_feasibility_penalty_counts_only_the_masked_rows_and_holds_its_targets() {
+    let b = batch();
+    let on = small_as(|c| DdpgConfig { feasibility_weight: 0.4, ..c });
+    let pi = on.act(&b.z).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert_eq!(pi.len(), 2, "two states, one action entry");
+    let feasible = agent::ddpg::Feasible { target: t1(&[pi[0] - 0.5, pi[1] + 7.0]), mask: t1(&[1.0, 0.0]) };
+    let without = scalar(on.actor_loss_with(&b.z, None, None, None).unwrap());
+    let with = scalar(on.actor_loss_with(&b.z, None, None, Some(&feasible)).unwrap());
+    close(with - without, 0.4 * 0.25 / 2.0, 1e-6);
+    check_actor_gradient(&on, &|| on.actor_loss_with(&b.z, None, None, Some(&feasible)).unwrap());
+    let off = small_as(|c| c);
+    close(scalar(off.actor_loss_with(&b.z, None, None, Some(&feasible)).unwrap()), without, 1e-9);
 }
 
 // A standardised state (numpy, as above, with mu = (0.1, -0.3), sd = (0.5, 2.0)):
