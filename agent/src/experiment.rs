@@ -471,6 +471,8 @@ mod tests {
             "baxter-table1-paper-pi",
             "pilot-trust",
             "pilot-hold",
+            "baxter-table1-paper-project",
+            "pilot-feasible",
         ];
         for file in files.map(|f| format!("configs/{f}.toml")) {
             let cfg = ExperimentConfig::load(&repo.join(file)).unwrap();
