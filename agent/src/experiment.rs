@@ -473,6 +473,7 @@ mod tests {
             "pilot-hold",
             "baxter-table1-paper-project",
             "pilot-feasible",
+            "cheetah-paper",
         ];
         for file in files.map(|f| format!("configs/{f}.toml")) {
             let cfg = ExperimentConfig::load(&repo.join(file)).unwrap();
