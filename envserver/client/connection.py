@@ -4,7 +4,7 @@
 an error reply, `NoReply` when nothing came within the verb's deadline, or `ServerGone` once the
 server's `<prefix>/alive` token has gone. That token is watched by a liveliness subscriber: its
 disappearance cancels every pending query at once (a shared CancellationToken) so a caller blocked
-on a dead server returns within the transport's lease (about a second on the default config), not
+on a dead server returns within the transport's lease (about three seconds on the default config), not
 after its timeout. A query that ends early without any reply (Zenoh finalises the queries of a
 peer that vanished, sometimes before the token's DELETE arrives) waits up to `GONE_GRACE_S` for
 that DELETE before it counts as `NoReply`. A Connection does not revive: a new server means a

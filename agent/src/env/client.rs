@@ -5,7 +5,7 @@
 //! token `<prefix>/clients/<id>` so a crashed agent frees the env at once, renew their lease in
 //! the background, retry a request that got no reply with the same `rid` / `(episode, t)` (the
 //! server's exactly-once rules make that safe), and watch the server's `<prefix>/alive` token so
-//! a vanished server is [`EnvError::ServerGone`] within about a second instead of a hang.
+//! a vanished server is [`EnvError::ServerGone`] within seconds instead of a hang.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
