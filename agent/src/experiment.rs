@@ -474,6 +474,9 @@ mod tests {
             "baxter-table1-paper-project",
             "pilot-feasible",
             "cheetah-paper",
+            "cheetah-paper-constrained",
+            "pilot-cheetah-planner",
+            "baxter-table1-paper-rerun",
         ];
         for file in files.map(|f| format!("configs/{f}.toml")) {
             let cfg = ExperimentConfig::load(&repo.join(file)).unwrap();

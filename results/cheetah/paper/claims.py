@@ -50,6 +50,39 @@ def line(claim: str, a: tuple, b: tuple, first: int, last: int, column: str) -> 
     return f"{head} {len(xa)}, {len(xb)} runs | {mean} | {other} | t = {t:.2f}, p = {p:.3f} |"
 
 
+def spread(a: dict, b: dict) -> str:
+    """How much of the spread of runs' returns (exploration, episodes 1-30) is the embedding's.
+
+    One-way ANOVA with the embedding as the factor: its share of the total sum of squares (eta
+    squared), and the random-effects estimate of the embedding's variance,
+    (MS_between - MS_within) / n, beside the seeds' (MS_within), with its F test.
+    """
+    out = ["| method | embedding A | embedding B | share of the spread | embedding's std | seeds' std | F, p |"]
+    out.append("|---|---:|---:|---:|---:|---:|---|")
+    for k in a:
+        xa = [score(r, 1, EPISODES, "explore_return") for r in a[k][1]]
+        xb = [score(r, 1, EPISODES, "explore_return") for r in b.get(k, (k, []))[1]]
+        if len(xa) < 2 or len(xb) < 2:
+            out.append(f"| {k} | {len(xa)} runs | {len(xb)} runs | — | — | — | — |")
+            continue
+        groups = [xa, xb]
+        grand = statistics.fmean(xa + xb)
+        ss_between = sum(len(g) * (statistics.fmean(g) - grand) ** 2 for g in groups)
+        ss_within = sum(sum((x - statistics.fmean(g)) ** 2 for x in g) for g in groups)
+        ms_between = ss_between / (len(groups) - 1)
+        ms_within = ss_within / (len(xa) + len(xb) - len(groups))
+        n = (len(xa) + len(xb)) / len(groups)
+        var_embedding = max(0.0, (ms_between - ms_within) / n)
+        f, p = stats.f_oneway(xa, xb)
+        share = ss_between / (ss_between + ss_within)
+        out.append(
+            f"| {k} | {statistics.fmean(xa):.1f} ± {statistics.pstdev(xa):.1f} "
+            f"| {statistics.fmean(xb):.1f} ± {statistics.pstdev(xb):.1f} | {100 * share:.0f} % "
+            f"| {var_embedding**0.5:.1f} | {ms_within**0.5:.1f} | F = {f:.2f}, p = {p:.3f} |"
+        )
+    return "\n".join(out)
+
+
 def main() -> None:
     paper = "paper"
     m = {name: (name, runs(paper, name)) for name in ["ou-q", "trajopt-h10-q", "ou-v", "trajopt-h10-v"]}
@@ -57,7 +90,7 @@ def main() -> None:
     horizon = {k: (k, runs("paper-horizon", k, range(3))) for k in ["trajopt-h1-q", "trajopt-h20-q"]}
     objective = {k: (k, runs("paper-objective", k, range(3))) for k in ["trajopt-h10-rq", "trajopt-h10-final"]}
     embedding_b = {k: (f"{k} (embedding B)", runs("paper-embedding-b", k, range(3))) for k in ["ou-q", "trajopt-h10-q"]}
-    fig5 = {k: (f"{k} 3000 it", runs("paper-fig5", k, range(3))) for k in ["ou-q", "trajopt-h10-q"]}
+    fig5 = {k: (f"{k} 3000 it", runs("paper-fig5", k, range(3))) for k in ["ou-v", "trajopt-h10-v"]}
     print("| claim | comparison | runs | first | second | Welch |")
     print("|---|---|---|---:|---:|---|")
     rows = []
@@ -77,8 +110,13 @@ def main() -> None:
         )
     for k in ["ou-q", "trajopt-h10-q"]:
         rows.append(line("embedding A against B", first3[k], embedding_b[k], 1, 30, "explore_return"))
-    rows.append(line("Fig. 5: trajopt ahead", fig5["trajopt-h10-q"], fig5["ou-q"], 1, 20, "explore_return"))
+    for lo, hi in [(1, 10), (11, 20), (1, 20), (21, 30)]:
+        rows.append(
+            line("Fig. 5: trajopt ahead (V, 3000 it)", fig5["trajopt-h10-v"], fig5["ou-v"], lo, hi, "explore_return")
+        )
     print("\n".join(rows))
+    print()
+    print(spread(first3, embedding_b))
 
 
 if __name__ == "__main__":
