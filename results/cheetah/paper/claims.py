@@ -57,7 +57,7 @@ def spread(a: dict, b: dict) -> str:
     squared), and the random-effects estimate of the embedding's variance,
     (MS_between - MS_within) / n, beside the seeds' (MS_within), with its F test.
     """
-    out = ["| method | embedding A | embedding B | share of the spread | embedding's std | seeds' std | F, p |"]
+    out = ["| method | embedding A (runs) | embedding B (runs) | share of spread | embedding std | seeds' std | F, p |"]
     out.append("|---|---:|---:|---:|---:|---:|---|")
     for k in a:
         xa = [score(r, 1, EPISODES, "explore_return") for r in a[k][1]]
@@ -76,8 +76,8 @@ def spread(a: dict, b: dict) -> str:
         f, p = stats.f_oneway(xa, xb)
         share = ss_between / (ss_between + ss_within)
         out.append(
-            f"| {k} | {statistics.fmean(xa):.1f} ± {statistics.pstdev(xa):.1f} "
-            f"| {statistics.fmean(xb):.1f} ± {statistics.pstdev(xb):.1f} | {100 * share:.0f} % "
+            f"| {k} | {statistics.fmean(xa):.1f} ± {statistics.pstdev(xa):.1f} ({len(xa)}) "
+            f"| {statistics.fmean(xb):.1f} ± {statistics.pstdev(xb):.1f} ({len(xb)}) | {100 * share:.0f} % "
             f"| {var_embedding**0.5:.1f} | {ms_within**0.5:.1f} | F = {f:.2f}, p = {p:.3f} |"
         )
     return "\n".join(out)
