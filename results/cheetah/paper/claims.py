@@ -61,7 +61,7 @@ def spread(a: dict, b: dict) -> str:
     out.append("|---|---:|---:|---:|---:|---:|---|")
     for k in a:
         xa = [score(r, 1, EPISODES, "explore_return") for r in a[k][1]]
-        xb = [score(r, 1, EPISODES, "explore_return") for r in b.get(k, (k, []))[1]]
+        xb = [score(r, 1, EPISODES, "explore_return") for r in b[k][1]]
         if len(xa) < 2 or len(xb) < 2:
             out.append(f"| {k} | {len(xa)} runs | {len(xb)} runs | — | — | — | — |")
             continue
@@ -81,6 +81,26 @@ def spread(a: dict, b: dict) -> str:
             f"| {var_embedding**0.5:.1f} | {ms_within**0.5:.1f} | F = {f:.2f}, p = {p:.3f} |"
         )
     return "\n".join(out)
+
+
+def trend(points: list[tuple[float, tuple]], column: str) -> str:
+    """Least-squares slope of the runs' mean over episodes 1-30 against the horizon, with the
+    two-sided p of the slope (scipy's linregress): does the return grow with H?"""
+    xs, ys = [], []
+    for h, (_, rs) in points:
+        for r in rs:
+            xs.append(h)
+            ys.append(score(r, 1, EPISODES, column))
+    what = "exploration" if column == "explore_return" else "policy"
+    names = ", ".join(f"H{h:g}" for h, _ in points)
+    if len(set(xs)) < 2:
+        return f"| return grows with H | slope over {names}, {what} 1–30 | {len(ys)} runs | — | — | — |"
+    fit = stats.linregress(xs, ys)
+    return (
+        f"| return grows with H | slope over {names}, {what} 1–30 | {len(ys)} runs "
+        f"| {fit.slope:.2f} per step | intercept {fit.intercept:.1f} "
+        f"| t = {fit.slope / fit.stderr:.2f}, p = {fit.pvalue:.3f} |"
+    )
 
 
 def main() -> None:
@@ -107,6 +127,9 @@ def main() -> None:
         rows.append(line("f_Q above f_r+Q early", first3["trajopt-h10-q"], objective["trajopt-h10-rq"], 1, 25, col))
         rows.append(
             line("f_Q above final-Q early", first3["trajopt-h10-q"], objective["trajopt-h10-final"], 1, 25, col)
+        )
+        rows.append(
+            trend([(1, horizon["trajopt-h1-q"]), (10, first3["trajopt-h10-q"]), (20, horizon["trajopt-h20-q"])], col)
         )
     for k in ["ou-q", "trajopt-h10-q"]:
         rows.append(line("embedding A against B", first3[k], embedding_b[k], 1, 30, "explore_return"))
