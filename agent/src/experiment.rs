@@ -477,6 +477,10 @@ mod tests {
             "cheetah-paper-constrained",
             "pilot-cheetah-planner",
             "baxter-table1-paper-rerun",
+            "cheetah-paper-embedding-b",
+            "cheetah-paper-horizon",
+            "cheetah-paper-objective",
+            "cheetah-paper-fig5",
         ];
         for file in files.map(|f| format!("configs/{f}.toml")) {
             let cfg = ExperimentConfig::load(&repo.join(file)).unwrap();
