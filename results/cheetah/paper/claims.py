@@ -137,6 +137,10 @@ def main() -> None:
         rows.append(
             line("Fig. 5: trajopt ahead (V, 3000 it)", fig5["trajopt-h10-v"], fig5["ou-v"], lo, hi, "explore_return")
         )
+    first3v = {k: (f"{k} 1000 it", runs(paper, k, range(3))) for k in ["ou-v", "trajopt-h10-v"]}
+    for k in ["ou-v", "trajopt-h10-v"]:
+        for lo, hi in [(1, 10), (21, 30)]:
+            rows.append(line("Fig. 5: 3000 it above 1000 it", fig5[k], first3v[k], lo, hi, "explore_return"))
     print("\n".join(rows))
     print()
     print(spread(first3, embedding_b))
